@@ -1,0 +1,69 @@
+//! Detection of one 1280×960 frame of the paper's camera with a 0.46 m tag36h11 tag at 10 m, on one
+//! core (nthreads = 1), for a clean render and an outdoor one (defocus, noise, JPEG, clutter: the
+//! `RenderSettings::outdoor` preset), with and without decimation. Also the renderer itself.
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use digsight_vision::render::placement::{facing, look_at};
+use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
+use digsight_vision::{CameraModel, Detector, DetectorSettings, MarkerBoard, TagFamily};
+use nalgebra::{Isometry3, Point3};
+use std::hint::black_box;
+
+fn scene() -> (CameraModel, Isometry3<f64>, Scene) {
+    let camera = CameraModel::pinhole(1280, 960, 1731.0, 1731.0, 639.5, 479.5);
+    let eye = Point3::new(0.0, 0.0, 2.5);
+    let centre = Point3::new(0.5, 10.0, 1.0);
+    let scene = Scene {
+        markers: vec![PlacedMarker {
+            board: MarkerBoard::single(TagFamily::Tag36h11, 10, 0.46),
+            pose: facing(centre, eye).unwrap(),
+        }],
+    };
+    (camera, look_at(eye, centre).unwrap(), scene)
+}
+
+fn detection(c: &mut Criterion) {
+    let (camera, pose, scene) = scene();
+    let frames = [
+        ("clean", RenderSettings::clean()),
+        ("outdoor", RenderSettings::outdoor(7)),
+    ];
+    let mut group = c.benchmark_group("detect_1280x960");
+    for (name, settings) in &frames {
+        let image = render(&camera, &pose, &scene, settings).unwrap().image;
+        for (decimate, sigma, diff) in [
+            (1.0, 0.0, 5),
+            (2.0, 0.0, 5),
+            (2.0, 0.8, 5),
+            (2.0, 0.0, 20),
+            (2.0, 0.0, 40),
+        ] {
+            let mut detector = Detector::new(DetectorSettings {
+                quad_decimate: decimate,
+                quad_sigma: sigma,
+                min_white_black_diff: diff,
+                nthreads: 1,
+                ..Default::default()
+            })
+            .unwrap();
+            assert_eq!(detector.detect(&image).unwrap().len(), 1, "{name}");
+            let id = format!("{name}/decimate{decimate}/min_white_black_diff{diff}");
+            group.bench_function(id, |b| {
+                b.iter(|| detector.detect(black_box(&image)).unwrap())
+            });
+        }
+    }
+    group.finish();
+
+    let mut group = c.benchmark_group("render_1280x960");
+    group.sample_size(10);
+    for (name, settings) in &frames {
+        group.bench_function(*name, |b| {
+            b.iter(|| render(&camera, &pose, &scene, black_box(settings)).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, detection);
+criterion_main!(benches);

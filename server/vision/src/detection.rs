@@ -1,0 +1,312 @@
+//! AprilTag 3 detection through the C library, behind a safe owner of its objects.
+//!
+//! Corners are returned in our pixel convention ((0, 0) at the centre of the top-left pixel); the
+//! C library puts (0, 0) at the top-left pixel's outer corner, so its coordinates are 0.5 px larger.
+
+use apriltag_sys as sys;
+use image::GrayImage;
+use nalgebra::Point2;
+use serde::{Deserialize, Serialize};
+
+use crate::family::{FamilyHandle, TagFamily};
+
+/// Our pixel coordinate = AprilTag's − this.
+pub const APRILTAG_PIXEL_OFFSET: f64 = 0.5;
+
+/// Largest Hamming distance the detector may correct. The C library's decode table grows
+/// combinatorially with it (tag36h11 at 3 takes hundreds of MB), and a higher value mainly adds
+/// false positives.
+pub const MAX_CORRECTABLE_BITS: u8 = 3;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectorSettings {
+    pub families: Vec<TagFamily>,
+    /// Detect quads on an image decimated by this factor (1 = full resolution); corners are then
+    /// refined on the full image when `refine_edges` is on.
+    pub quad_decimate: f32,
+    /// Gaussian blur (σ, pixels) of the image before quad detection; 0 = none.
+    pub quad_sigma: f32,
+    pub nthreads: usize,
+    /// Snap each quad edge to the strongest gradient in the full-resolution image.
+    pub refine_edges: bool,
+    pub decode_sharpening: f64,
+    /// Bit errors corrected when decoding (0..=MAX_CORRECTABLE_BITS).
+    pub max_hamming: u8,
+    /// Image tiles whose grey range is below this are left out of quad detection. Sensor noise in
+    /// flat areas otherwise floods the segmentation with specks: with noise of σ grey levels the
+    /// range of a 4×4 tile is about 3.5σ, so a value above that keeps flat noise out.
+    pub min_white_black_diff: u8,
+}
+
+impl Default for DetectorSettings {
+    fn default() -> Self {
+        DetectorSettings {
+            families: vec![TagFamily::Tag36h11],
+            quad_decimate: 2.0,
+            quad_sigma: 0.0,
+            nthreads: 1,
+            refine_edges: true,
+            decode_sharpening: 0.25,
+            max_hamming: 2,
+            min_white_black_diff: 5,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DetectorError {
+    #[error("detector setting `{field}` = {value}: expected {expected}")]
+    Setting {
+        field: &'static str,
+        value: String,
+        expected: &'static str,
+    },
+    #[error("image of {width}x{height} px is too large for the AprilTag library")]
+    ImageTooLarge { width: u32, height: u32 },
+}
+
+impl DetectorSettings {
+    pub fn validate(&self) -> Result<(), DetectorError> {
+        let bad = |field, value: String, expected| {
+            Err(DetectorError::Setting {
+                field,
+                value,
+                expected,
+            })
+        };
+        if self.families.is_empty() {
+            return bad("families", "[]".into(), "at least one tag family");
+        }
+        if !(self.quad_decimate.is_finite() && self.quad_decimate >= 1.0) {
+            return bad(
+                "quad_decimate",
+                self.quad_decimate.to_string(),
+                "a number >= 1",
+            );
+        }
+        if !(self.quad_sigma.is_finite() && self.quad_sigma >= 0.0) {
+            return bad("quad_sigma", self.quad_sigma.to_string(), "a number >= 0");
+        }
+        if self.nthreads == 0 || self.nthreads > 64 {
+            return bad("nthreads", self.nthreads.to_string(), "1 to 64 threads");
+        }
+        if !self.decode_sharpening.is_finite() || self.decode_sharpening < 0.0 {
+            return bad(
+                "decode_sharpening",
+                self.decode_sharpening.to_string(),
+                "a number >= 0",
+            );
+        }
+        if self.max_hamming > MAX_CORRECTABLE_BITS {
+            return bad("max_hamming", self.max_hamming.to_string(), "0 to 3 bits");
+        }
+        Ok(())
+    }
+}
+
+/// One decoded tag.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Detection {
+    pub family: TagFamily,
+    pub id: u32,
+    /// Bits corrected to decode it.
+    pub hamming: u32,
+    /// Mean difference between the bit values and the black/white threshold: low means doubtful.
+    pub decision_margin: f32,
+    /// Tag centre (image of the homography's origin), our pixel convention.
+    #[serde(with = "point_array")]
+    pub center: Point2<f64>,
+    /// The black square's corners in AprilTag's order (counter-clockwise in the image, starting
+    /// bottom-left of the upright tag), our pixel convention.
+    #[serde(with = "corner_arrays")]
+    pub corners: [Point2<f64>; 4],
+}
+
+/// The AprilTag 3 detector. It owns the C detector and its families and frees them on drop.
+/// Not `Sync`: one detector per thread (cameras are detected in parallel by owning one each).
+pub struct Detector {
+    settings: DetectorSettings,
+    td: *mut sys::apriltag_detector_t,
+    // Freed after the detector, which points into them.
+    families: Vec<FamilyHandle>,
+}
+
+// SAFETY: the detector's C objects are owned exclusively and used from one thread at a time.
+unsafe impl Send for Detector {}
+
+impl Detector {
+    pub fn new(settings: DetectorSettings) -> Result<Self, DetectorError> {
+        settings.validate()?;
+        let mut families: Vec<TagFamily> = settings.families.clone();
+        families.sort();
+        families.dedup();
+        // SAFETY: create returns a detector with default parameters, which we then own.
+        let td = unsafe { sys::apriltag_detector_create() };
+        assert!(
+            !td.is_null(),
+            "the AprilTag library could not allocate a detector"
+        );
+        let mut detector = Detector {
+            settings,
+            td,
+            families: Vec::new(),
+        };
+        for family in families {
+            let handle = FamilyHandle::new(family);
+            // SAFETY: td and the family are valid; the family outlives the detector (see Drop).
+            unsafe {
+                sys::apriltag_detector_add_family_bits(
+                    td,
+                    handle.ptr,
+                    detector.settings.max_hamming as i32,
+                )
+            };
+            detector.families.push(handle);
+        }
+        detector.apply_settings();
+        Ok(detector)
+    }
+
+    fn apply_settings(&mut self) {
+        let s = &self.settings;
+        // SAFETY: td is a valid detector owned by self.
+        let td = unsafe { &mut *self.td };
+        td.quad_decimate = s.quad_decimate;
+        td.quad_sigma = s.quad_sigma;
+        td.nthreads = s.nthreads as i32;
+        td.refine_edges = s.refine_edges;
+        td.decode_sharpening = s.decode_sharpening;
+        td.qtp.min_white_black_diff = s.min_white_black_diff as i32;
+    }
+
+    pub fn settings(&self) -> &DetectorSettings {
+        &self.settings
+    }
+
+    /// Detects every tag of the configured families, sorted by family, id and position.
+    pub fn detect(&mut self, image: &GrayImage) -> Result<Vec<Detection>, DetectorError> {
+        let (width, height) = image.dimensions();
+        if width > i32::MAX as u32 / 2 || height > i32::MAX as u32 / 2 {
+            return Err(DetectorError::ImageTooLarge { width, height });
+        }
+        // The C library only reads the input image, so it can look at our buffer directly.
+        let mut im = sys::image_u8_t {
+            width: width as i32,
+            height: height as i32,
+            stride: width as i32,
+            buf: image.as_raw().as_ptr() as *mut u8,
+        };
+        // SAFETY: im describes a live buffer of stride*height bytes; td is valid. The returned
+        // array and its detections are ours and freed below.
+        let mut out = unsafe {
+            let zarray = sys::apriltag_detector_detect(self.td, &mut im);
+            let n = (*zarray).size as usize;
+            let items = std::slice::from_raw_parts(
+                (*zarray).data as *const *mut sys::apriltag_detection_t,
+                n,
+            );
+            let out: Vec<Detection> = items.iter().map(|&d| self.convert(&*d)).collect();
+            sys::apriltag_detections_destroy(zarray);
+            out
+        };
+        // The C library's order depends on its worker threads; ours must not.
+        out.sort_by(|a, b| {
+            (a.family, a.id)
+                .cmp(&(b.family, b.id))
+                .then(a.center.x.total_cmp(&b.center.x))
+                .then(a.center.y.total_cmp(&b.center.y))
+        });
+        Ok(out)
+    }
+
+    fn convert(&self, d: &sys::apriltag_detection_t) -> Detection {
+        let family = self
+            .families
+            .iter()
+            .find(|h| h.ptr == d.family)
+            .map(|h| h.family)
+            .unwrap_or(self.settings.families[0]);
+        let ours =
+            |p: [f64; 2]| Point2::new(p[0] - APRILTAG_PIXEL_OFFSET, p[1] - APRILTAG_PIXEL_OFFSET);
+        Detection {
+            family,
+            id: d.id as u32,
+            hamming: d.hamming as u32,
+            decision_margin: d.decision_margin,
+            center: ours(d.c),
+            corners: [ours(d.p[0]), ours(d.p[1]), ours(d.p[2]), ours(d.p[3])],
+        }
+    }
+}
+
+impl Drop for Detector {
+    fn drop(&mut self) {
+        // SAFETY: td came from apriltag_detector_create and is destroyed once, before the
+        // families it refers to (dropped afterwards with self.families).
+        unsafe { sys::apriltag_detector_destroy(self.td) };
+    }
+}
+
+mod point_array {
+    use nalgebra::Point2;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(p: &Point2<f64>, s: S) -> Result<S::Ok, S::Error> {
+        [p.x, p.y].serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Point2<f64>, D::Error> {
+        let [x, y] = <[f64; 2]>::deserialize(d)?;
+        Ok(Point2::new(x, y))
+    }
+}
+
+mod corner_arrays {
+    use nalgebra::Point2;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(c: &[Point2<f64>; 4], s: S) -> Result<S::Ok, S::Error> {
+        c.map(|p| [p.x, p.y]).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[Point2<f64>; 4], D::Error> {
+        let c = <[[f64; 2]; 4]>::deserialize(d)?;
+        Ok(c.map(|[x, y]| Point2::new(x, y)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_errors_name_the_field() {
+        let s = DetectorSettings {
+            quad_decimate: 0.5,
+            ..Default::default()
+        };
+        let msg = s.validate().unwrap_err().to_string();
+        assert!(
+            msg.contains("quad_decimate") && msg.contains(">= 1"),
+            "{msg}"
+        );
+        let s = DetectorSettings {
+            max_hamming: 4,
+            ..Default::default()
+        };
+        assert!(
+            s.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("max_hamming")
+        );
+    }
+
+    #[test]
+    fn blank_image_has_no_detections() {
+        let mut d = Detector::new(DetectorSettings::default()).unwrap();
+        let img = GrayImage::from_pixel(320, 240, image::Luma([128]));
+        assert!(d.detect(&img).unwrap().is_empty());
+    }
+}

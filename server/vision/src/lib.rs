@@ -1,0 +1,14 @@
+//! Vision: camera models, AprilTag detection, markers and the synthetic scene renderer.
+//! No async, no network.
+
+pub mod camera;
+pub mod detection;
+pub mod family;
+pub mod image_io;
+pub mod marker;
+pub mod render;
+
+pub use camera::{CameraError, CameraModel, Distortion, Intrinsics, Projection};
+pub use detection::{Detection, Detector, DetectorError, DetectorSettings};
+pub use family::{TagBitmap, TagFamily};
+pub use marker::{BoardTag, MarkerBoard, MarkerError};

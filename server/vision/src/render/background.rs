@@ -1,0 +1,49 @@
+//! What lies behind the markers: an even grey, or clutter that gives the detector's quad finder
+//! the false edges and corners a jobsite has.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use super::RenderSettings;
+
+const PLAIN_REFLECTANCE: f32 = 0.35;
+const CLUTTER_SHAPES: usize = 80;
+/// Keeps the clutter's random stream apart from the sensor noise's for the same seed.
+const CLUTTER_STREAM: u64 = 0x6261_636b_6772_6f75;
+
+/// Reflectance of the background, row-major, `width * height`.
+pub(super) fn render(width: usize, height: usize, settings: &RenderSettings) -> Vec<f32> {
+    let mut out = vec![PLAIN_REFLECTANCE; width * height];
+    if !settings.clutter || width == 0 || height == 0 {
+        return out;
+    }
+    let mut rng = StdRng::seed_from_u64(settings.seed ^ CLUTTER_STREAM);
+    // A horizon: brighter sky above, darker ground below, at a random height.
+    let horizon = rng.random_range(0.2..0.6) * height as f64;
+    let (sky, ground) = (rng.random_range(0.5..0.8), rng.random_range(0.15..0.35));
+    for (v, row) in out.chunks_mut(width).enumerate() {
+        let t = ((v as f64 - horizon) / (0.05 * height as f64)).tanh() * 0.5 + 0.5;
+        row.fill((sky * (1.0 - t) + ground * t) as f32);
+    }
+    for _ in 0..CLUTTER_SHAPES {
+        let cx = rng.random_range(0.0..width as f64);
+        let cy = rng.random_range(0.0..height as f64);
+        let rx = rng.random_range(3.0..0.08 * width as f64);
+        let ry = rng.random_range(3.0..0.08 * width as f64);
+        let value = rng.random_range(0.05..0.9) as f32;
+        let ellipse = rng.random_bool(0.5);
+        let v0 = (cy - ry).max(0.0) as usize;
+        let v1 = ((cy + ry).ceil() as usize).min(height);
+        let u0 = (cx - rx).max(0.0) as usize;
+        let u1 = ((cx + rx).ceil() as usize).min(width);
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let (dx, dy) = ((u as f64 - cx) / rx, (v as f64 - cy) / ry);
+                if !ellipse || dx * dx + dy * dy <= 1.0 {
+                    out[v * width + u] = value;
+                }
+            }
+        }
+    }
+    out
+}
