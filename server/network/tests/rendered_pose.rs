@@ -20,6 +20,12 @@ impl Case {
     fn truth(&self) -> Isometry3<f64> {
         self.t_world_camera.inverse() * self.scene.markers[0].pose
     }
+
+    fn detect(&self, seed: u64, detector: &mut Detector) -> Vec<digsight_vision::Detection> {
+        let settings = RenderSettings::outdoor(seed);
+        let r = render(&self.camera, &self.t_world_camera, &self.scene, &settings).unwrap();
+        detector.detect(&r.image).unwrap()
+    }
 }
 
 fn case(
@@ -58,14 +64,7 @@ fn solve(
     seed: u64,
     detector: &mut Detector,
 ) -> ((f64, f64), Option<(f64, f64)>, bool, f64) {
-    let r = render(
-        &c.camera,
-        &c.t_world_camera,
-        &c.scene,
-        &RenderSettings::outdoor(seed),
-    )
-    .unwrap();
-    let detections = detector.detect(&r.image).unwrap();
+    let detections = c.detect(seed, detector);
     let board = &c.scene.markers[0].board;
     let pose = estimate_marker_pose(
         &c.camera,
@@ -177,14 +176,7 @@ fn a_board_gives_a_better_pose_than_one_of_its_tags() {
     let single_tag = MarkerBoard::single(TagFamily::Tag36h11, 0, 0.46);
     let (mut board_rot, mut tag_rot) = (0.0, 0.0);
     for seed in 0..8 {
-        let r = render(
-            &c.camera,
-            &c.t_world_camera,
-            &c.scene,
-            &RenderSettings::outdoor(seed),
-        )
-        .unwrap();
-        let detections = detector.detect(&r.image).unwrap();
+        let detections = c.detect(seed, &mut detector);
         assert_eq!(detections.len(), 4);
         let s = MarkerPoseSettings::default();
         let whole =
