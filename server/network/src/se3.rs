@@ -148,6 +148,84 @@ pub fn left_jacobian_so3_inv(w: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() - k * 0.5 + k * k * d
 }
 
+/// Below this angle the coefficients of the SE(3) left Jacobian's Q block are summed from their
+/// Taylor series (alternating, twelve terms: the first omitted one is below 1e-25 here). Above
+/// it the closed forms lose ~ε/θ² … ε/θ⁴ of their value to cancellation (θ − sin θ,
+/// 2θ − 3 sin θ + θ cos θ), which at θ = 0.1 was measured at 2e-14 of ‖v‖; at θ ≥ 1 it is a few ε.
+const SE3_SERIES_ANGLE: f64 = 1.0;
+
+/// Barfoot's Q(ω, v), the coupling block of the SE(3) left Jacobian (State Estimation for
+/// Robotics, eq. 7.86, with our (rotation, translation) ordering):
+/// `Q = ½[v] + a([ω][v] + [v][ω] + [ω][v][ω]) + b([ω]²[v] + [v][ω]² − 3[ω][v][ω])
+///    + c([ω][v][ω]² + [ω]²[v][ω])` with a = (θ − sin θ)/θ³, b = (θ²/2 + cos θ − 1)/θ⁴,
+/// c = (2θ − 3 sin θ + θ cos θ)/(2θ⁵).
+fn left_jacobian_q(w: &Vector3<f64>, v: &Vector3<f64>) -> Matrix3<f64> {
+    let theta2 = w.norm_squared();
+    let theta = theta2.sqrt();
+    let (a, b, c) = if theta < SE3_SERIES_ANGLE {
+        // a = Σ (−θ²)ᵏ/(2k+3)!, b = Σ (−θ²)ᵏ/(2k+4)!, c = ½ Σ (−θ²)ᵏ (1/(2k+4)! − 3/(2k+5)!).
+        let (mut a, mut b, mut c) = (0.0, 0.0, 0.0);
+        let mut power = 1.0;
+        let mut fact3 = 6.0; // (2k+3)!
+        for k in 0..12 {
+            let n = (2 * k + 3) as f64;
+            let fact4 = fact3 * (n + 1.0);
+            let fact5 = fact4 * (n + 2.0);
+            a += power / fact3;
+            b += power / fact4;
+            c += 0.5 * power * (1.0 / fact4 - 3.0 / fact5);
+            power *= -theta2;
+            // (2(k+1)+3)! = (2k+5)!.
+            fact3 = fact5;
+        }
+        (a, b, c)
+    } else {
+        let (s, co) = theta.sin_cos();
+        let t4 = theta2 * theta2;
+        // θ²/2 + cos θ − 1 = θ²/2 − 2 sin²(θ/2): no cancellation between 1 and cos θ.
+        let half = (0.5 * theta).sin();
+        (
+            (theta - s) / (theta2 * theta),
+            (0.5 * theta2 - 2.0 * half * half) / t4,
+            (2.0 * theta - 3.0 * s + theta * co) / (2.0 * t4 * theta),
+        )
+    };
+    let p = hat(w);
+    let r = hat(v);
+    let pr = p * r;
+    let rp = r * p;
+    let prp = pr * p;
+    let pp = p * p;
+    r * 0.5 + (pr + rp + prp) * a + (pp * r + rp * p - prp * 3.0) * b + (prp * p + pp * rp) * c
+}
+
+/// Left Jacobian of SE(3) in the (rotation, translation) ordering:
+/// `exp(ξ + dξ) ≈ exp(J_l(ξ) dξ) · exp(ξ)`. It is `[[J_l(ω), 0], [Q(ω, v), J_l(ω)]]`.
+pub fn left_jacobian_se3(xi: &Vector6<f64>) -> Matrix6<f64> {
+    let w = rotation_part(xi);
+    let jl = left_jacobian_so3(&w);
+    let mut j = Matrix6::zeros();
+    j.fixed_view_mut::<3, 3>(0, 0).copy_from(&jl);
+    j.fixed_view_mut::<3, 3>(3, 3).copy_from(&jl);
+    j.fixed_view_mut::<3, 3>(3, 0)
+        .copy_from(&left_jacobian_q(&w, &translation_part(xi)));
+    j
+}
+
+/// Inverse of [`left_jacobian_se3`]: `log(exp(δ) · exp(ξ)) ≈ ξ + J_l(ξ)⁻¹ δ`, which is what a
+/// residual `log(T · T_measured⁻¹)` needs to be differentiated exactly away from zero. In block
+/// form `[[J⁻¹, 0], [−J⁻¹ Q J⁻¹, J⁻¹]]` with J the SO(3) left Jacobian; valid for ‖ω‖ < 2π.
+pub fn left_jacobian_se3_inv(xi: &Vector6<f64>) -> Matrix6<f64> {
+    let w = rotation_part(xi);
+    let ji = left_jacobian_so3_inv(&w);
+    let q = left_jacobian_q(&w, &translation_part(xi));
+    let mut j = Matrix6::zeros();
+    j.fixed_view_mut::<3, 3>(0, 0).copy_from(&ji);
+    j.fixed_view_mut::<3, 3>(3, 3).copy_from(&ji);
+    j.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-ji * q * ji));
+    j
+}
+
 /// Exponential of SE(3) for a tangent vector (ω, v).
 pub fn exp_se3(xi: &Vector6<f64>) -> Isometry3<f64> {
     let w = rotation_part(xi);
@@ -411,6 +489,52 @@ mod tests {
             let numeric = numeric(|d: &Vector3<f64>| (t * (p + d)).coords, 1e-6);
             assert_close("d p'/d p", &point_jacobian_wrt_point(&t), &numeric, 1e-9);
         }
+    }
+
+    #[test]
+    fn se3_left_jacobian_matches_the_derivative_of_exp() {
+        for xi in samples() {
+            let t = exp_se3(&xi);
+            // exp(ξ + d) · exp(ξ)⁻¹ = exp(J_l d) to first order.
+            let numeric = numeric(
+                |d: &Vector6<f64>| log_se3(&(exp_se3(&(xi + d)) * t.inverse())),
+                1e-6,
+            );
+            assert_close("J_l SE(3)", &left_jacobian_se3(&xi), &numeric, 1e-7);
+        }
+    }
+
+    #[test]
+    fn se3_inverse_left_jacobian_matches_the_derivative_of_log() {
+        for xi in samples() {
+            if rotation_part(&xi).norm() > 3.0 {
+                continue;
+            }
+            let t = exp_se3(&xi);
+            let numeric = numeric(|d: &Vector6<f64>| log_se3(&(exp_se3(d) * t)), 1e-6);
+            let analytic = left_jacobian_se3_inv(&xi);
+            assert_close("J_l⁻¹ SE(3)", &analytic, &numeric, 1e-7);
+            assert_close(
+                "J_l J_l⁻¹ SE(3)",
+                &(left_jacobian_se3(&xi) * analytic),
+                &Matrix6::identity(),
+                1e-13,
+            );
+        }
+    }
+
+    #[test]
+    fn se3_left_jacobian_series_and_closed_form_agree_at_the_threshold() {
+        let w = Vector3::new(0.6, 0.0, -0.8);
+        let v = Vector3::new(3.0, -7.0, 2.0);
+        let below = tangent(&(w * (SE3_SERIES_ANGLE * (1.0 - 1e-15))), &v);
+        let above = tangent(&(w * (SE3_SERIES_ANGLE * (1.0 + 1e-15))), &v);
+        assert_close(
+            "Q",
+            &left_jacobian_se3(&below),
+            &left_jacobian_se3(&above),
+            1e-13,
+        );
     }
 
     #[test]

@@ -5,7 +5,9 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
-use digsight_vision::{CameraModel, Detector, DetectorSettings, MarkerBoard, TagFamily};
+use digsight_vision::{
+    CameraModel, Detector, DetectorSettings, MarkerBoard, RefineSettings, TagFamily, refine_corners,
+};
 use nalgebra::{Isometry3, Point3};
 use std::hint::black_box;
 
@@ -31,16 +33,11 @@ fn detection(c: &mut Criterion) {
     let mut group = c.benchmark_group("detect_1280x960");
     for (name, settings) in &frames {
         let image = render(&camera, &pose, &scene, settings).unwrap().image;
-        for (decimate, sigma, diff) in [
-            (1.0, 0.0, 5),
-            (2.0, 0.0, 5),
-            (2.0, 0.8, 5),
-            (2.0, 0.0, 20),
-            (2.0, 0.0, 40),
-        ] {
+        // min_white_black_diff 40 keeps the outdoor frame's flat-area noise (σ 8 grey levels,
+        // a 12×12 neighbourhood's range ≈ 5σ) out of the segmentation.
+        for (decimate, diff) in [(1.0, 5), (2.0, 5), (2.0, 40)] {
             let mut detector = Detector::new(DetectorSettings {
                 quad_decimate: decimate,
-                quad_sigma: sigma,
                 min_white_black_diff: diff,
                 nthreads: 1,
                 ..Default::default()
@@ -54,6 +51,16 @@ fn detection(c: &mut Criterion) {
         }
     }
     group.finish();
+
+    let image = render(&camera, &pose, &scene, &RenderSettings::outdoor(7))
+        .unwrap()
+        .image;
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let detection = detector.detect(&image).unwrap().remove(0);
+    let refine = RefineSettings::default();
+    c.bench_function("refine_corners/outdoor 10 m tag", |b| {
+        b.iter(|| refine_corners(black_box(&image), &camera, &detection, &refine).unwrap())
+    });
 
     let mut group = c.benchmark_group("render_1280x960");
     group.sample_size(10);

@@ -79,6 +79,12 @@ impl TagFamily {
         self.info().total_width
     }
 
+    /// Whether the black square's edge has the white ring inside it and data bits outside (the
+    /// tagStandard and tagCircle families) rather than a quiet zone outside it.
+    pub fn reversed_border(self) -> bool {
+        self.info().reversed_border
+    }
+
     /// The tag's bitmap from the C library's own code tables (`apriltag_to_image`).
     pub fn bitmap(self, id: u32) -> Result<TagBitmap, UnknownTag> {
         let handle = FamilyHandle::new(self);
@@ -149,6 +155,7 @@ impl TagBitmap {
 
 struct FamilyInfo {
     ncodes: u32,
+    reversed_border: bool,
     width_at_border: u32,
     total_width: u32,
 }
@@ -159,6 +166,7 @@ impl FamilyInfo {
         let f = unsafe { &*handle.ptr };
         FamilyInfo {
             ncodes: f.ncodes,
+            reversed_border: f.reversed_border,
             width_at_border: f.width_at_border as u32,
             total_width: f.total_width as u32,
         }

@@ -6,9 +6,11 @@ pub mod detection;
 pub mod family;
 pub mod image_io;
 pub mod marker;
+pub mod refine;
 pub mod render;
 
 pub use camera::{CameraError, CameraModel, Distortion, Intrinsics, Projection};
 pub use detection::{Detection, Detector, DetectorError, DetectorSettings};
 pub use family::{TagBitmap, TagFamily};
 pub use marker::{BoardTag, MarkerBoard, MarkerError};
+pub use refine::{RefineError, RefineSettings, Refined, refine_corners};

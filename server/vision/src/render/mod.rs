@@ -232,7 +232,14 @@ pub fn render(
 
     let (w, h) = (camera.width as usize, camera.height as usize);
     let mut radiance = background::render(w, h, settings);
-    draw_boards(camera, &boards, settings.supersampling, &mut radiance, w);
+    draw_boards(
+        camera,
+        &boards,
+        settings.supersampling,
+        settings.seed,
+        &mut radiance,
+        w,
+    );
     let image = effects::expose(radiance, w, h, settings)?;
     Ok(Rendered {
         image,
@@ -377,15 +384,21 @@ fn plate_bbox(
     (u0 < u1 && v0 < v1).then_some((u0 as usize, u1 as usize, v0 as usize, v1 as usize))
 }
 
+/// Supersamples each pixel the boards may cover with N×N jittered (stratified) rays. A regular
+/// grid would quantise every straight edge's position to 1/N px — a bias of up to 1/(2N) px that
+/// no amount of blur removes; a random position within each stratum makes the coverage an unbiased
+/// estimate, and its small error is different from pixel to pixel, so it averages out along an
+/// edge.
 fn draw_boards(
     camera: &CameraModel,
     boards: &[BoardRaster],
     n: u32,
+    seed: u64,
     radiance: &mut [f32],
     width: usize,
 ) {
     let n = n as usize;
-    let offsets: Vec<f64> = (0..n).map(|i| (i as f64 + 0.5) / n as f64 - 0.5).collect();
+    let inv_n = 1.0 / n as f64;
     let inv_samples = 1.0 / (n * n) as f64;
     radiance
         .par_chunks_mut(width)
@@ -408,9 +421,12 @@ fn draw_boards(
                     continue;
                 }
                 let background = *value as f64;
+                let mut jitter = PixelRng::new(seed, u, v);
                 let mut sum = 0.0;
-                for dy in &offsets {
-                    for dx in &offsets {
+                for i in 0..n {
+                    for j in 0..n {
+                        let dx = (j as f64 + jitter.next_unit()) * inv_n - 0.5;
+                        let dy = (i as f64 + jitter.next_unit()) * inv_n - 0.5;
                         let pixel = Point2::new(u as f64 + dx, v as f64 + dy);
                         sum += match camera.unproject(&pixel) {
                             Ok(ray) => nearest_hit(&here, &ray).unwrap_or(background),
@@ -421,6 +437,25 @@ fn draw_boards(
                 *value = (sum * inv_samples) as f32;
             }
         });
+}
+
+/// A small counter-based generator (SplitMix64) keyed by the pixel, so rows can be rendered in
+/// parallel and every render of the same seed is identical.
+struct PixelRng(u64);
+
+impl PixelRng {
+    fn new(seed: u64, u: usize, v: usize) -> Self {
+        PixelRng(seed ^ ((u as u64) << 32 | v as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15))
+    }
+
+    fn next_unit(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
 }
 
 fn nearest_hit(boards: &[&BoardRaster], ray: &Vector3<f64>) -> Option<f64> {

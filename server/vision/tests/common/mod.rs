@@ -62,11 +62,40 @@ pub struct CornerStats {
     pub bias: f64,
 }
 
-/// Detects tag `id` in every render and compares with the truth.
+/// Detects tag `id` in every render with the AprilTag detector alone and compares with the truth.
 pub fn corner_stats(
     renders: impl Iterator<Item = Rendered>,
     detector: &mut digsight_vision::Detector,
     id: u32,
+) -> CornerStats {
+    corner_stats_with(renders, id, |r| {
+        let dets = detector.detect(&r.image).expect("detector runs");
+        dets.iter().find(|d| d.id == id).map(|d| d.corners)
+    })
+}
+
+/// Detection followed by the edge-model refinement (`refine_corners`) with the paper's camera.
+pub fn refined_corner_stats(
+    renders: impl Iterator<Item = Rendered>,
+    detector: &mut digsight_vision::Detector,
+    id: u32,
+) -> CornerStats {
+    let camera = paper_camera();
+    let settings = digsight_vision::RefineSettings::default();
+    corner_stats_with(renders, id, |r| {
+        let dets = detector.detect(&r.image).expect("detector runs");
+        let d = dets.iter().find(|d| d.id == id)?;
+        let refined = digsight_vision::refine_corners(&r.image, &camera, d, &settings)
+            .unwrap_or_else(|e| panic!("refinement failed: {e}"));
+        Some(refined.corners)
+    })
+}
+
+/// Corner statistics of whatever `corners` finds in each render.
+pub fn corner_stats_with(
+    renders: impl Iterator<Item = Rendered>,
+    id: u32,
+    mut corners: impl FnMut(&Rendered) -> Option<[Point2<f64>; 4]>,
 ) -> CornerStats {
     let mut per_corner: [Vec<nalgebra::Vector2<f64>>; 4] = Default::default();
     let mut count = 0;
@@ -76,10 +105,9 @@ pub fn corner_stats(
             .truth_for(TagFamily::Tag36h11, id)
             .expect("tag in scene")
             .corners;
-        let dets = detector.detect(&r.image).expect("detector runs");
-        if let Some(d) = dets.iter().find(|d| d.id == id) {
-            for (i, e) in corner_errors(d, &truth).into_iter().enumerate() {
-                per_corner[i].push(e);
+        if let Some(found) = corners(&r) {
+            for i in 0..4 {
+                per_corner[i].push(found[i] - truth[i]);
             }
         }
     }

@@ -1,0 +1,718 @@
+//! Sub-pixel corner refinement: each edge of the tag's black square fitted with a blurred-step
+//! model, the corners re-made as the intersections of the fitted lines.
+//!
+//! Why: AprilTag 3's own edge refinement reads the image at whole pixels and takes a
+//! gradient-weighted mean along each edge normal, so its corners carry a bias that depends on the
+//! edge's sub-pixel phase and on the blur (0.1–0.35 px on our renders, up to 0.24 px on perfectly
+//! sharp ones). A bias does not average out over frames and no covariance covers it, and at 10 m
+//! a 0.2 px error in a 80-px tag is a 2.5 cm error in depth. Here every edge is modelled as what a
+//! linear camera records of a straight step edge — an error function across it, between a black
+//! and a white level that may vary along it — and fitted by least squares to bilinear samples.
+//! The fitted step's centre is the edge, whatever the blur and the pixel phase.
+//!
+//! The window across the edge reaches into the data bits one cell inside the black border, whose
+//! colours are known once the tag is decoded: the model includes that second, inner step (blurred
+//! along the edge as well), so a far tag's few pixels per cell do not bias the fit.
+//!
+//! Lines are straight only without lens distortion, so the fit works in ideal (undistorted) pixel
+//! coordinates and samples the recorded image through the camera model.
+
+use image::GrayImage;
+use nalgebra::{Point2, SMatrix, SVector, Vector2};
+use serde::{Deserialize, Serialize};
+
+use crate::camera::CameraModel;
+use crate::detection::Detection;
+use crate::family::{TagBitmap, TagFamily};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefineSettings {
+    /// The camera's response: the grey level is 255·(light)^(1/gamma). Samples are linearised
+    /// before fitting, since the step model holds for light, not for gamma-encoded values.
+    pub gamma: f64,
+    /// Fits whose step is narrower than this many grey levels (after linearising, on the 0–255
+    /// scale) are refused: there is no edge to speak of.
+    pub min_contrast: f64,
+    /// A fitted edge may move this far (ideal pixels) from the detector's; further means the fit
+    /// locked onto something else.
+    pub max_shift_px: f64,
+}
+
+impl Default for RefineSettings {
+    fn default() -> Self {
+        RefineSettings {
+            gamma: 1.0,
+            min_contrast: 8.0,
+            max_shift_px: 3.0,
+        }
+    }
+}
+
+/// Why a detection could not be refined. The detector's corners then stand as they are.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RefineError {
+    #[error("{0} tags have their data bits outside the black square: no clean outer edge to fit")]
+    ReversedBorder(TagFamily),
+    #[error("the tag is too small to refine ({0:.1} px per cell)")]
+    TooSmall(f64),
+    #[error("edge {edge}: {reason}")]
+    Edge { edge: usize, reason: &'static str },
+    #[error("corner {0} is outside what the camera model can map")]
+    Camera(usize),
+    #[error("the family has no tag {0}")]
+    UnknownTag(u32),
+}
+
+/// What the fit found for one edge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EdgeFit {
+    /// Blur of the step, σ in ideal pixels.
+    pub sigma_px: f64,
+    /// White minus black level, linear grey levels (0–255 scale).
+    pub contrast: f64,
+    /// RMS of the fit's residuals, grey levels.
+    pub residual_rms: f64,
+    /// Profile samples used.
+    pub samples: usize,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Refined {
+    /// Corners in AprilTag's order, our pixel convention.
+    pub corners: [Point2<f64>; 4],
+    pub edges: [EdgeFit; 4],
+}
+
+/// Smallest cell (pixels) whose edges can be fitted: below it the step's white side runs into the
+/// next edge before the blur has settled.
+const MIN_CELL_PX: f64 = 2.5;
+/// Profiles stay this far (in cells) from the corners, where the neighbouring edge's blur bends
+/// the profile away from a single step.
+const CORNER_CLEARANCE_CELLS: f64 = 0.9;
+/// Longest half-profile and most profiles per edge: enough for a near tag without wasting time.
+const MAX_REACH_PX: f64 = 12.0;
+const MAX_PROFILES: usize = 120;
+const PROFILE_SPACING_PX: f64 = 1.5;
+const SAMPLE_STEP_PX: f64 = 1.0;
+const MAX_ITERATIONS: usize = 30;
+
+/// Refines one detection's corners in `image`, seen through `camera`.
+pub fn refine_corners(
+    image: &GrayImage,
+    camera: &CameraModel,
+    detection: &Detection,
+    settings: &RefineSettings,
+) -> Result<Refined, RefineError> {
+    let family = detection.family;
+    if family.reversed_border() {
+        return Err(RefineError::ReversedBorder(family));
+    }
+    let mut ideal = [Point2::origin(); 4];
+    for (i, c) in detection.corners.iter().enumerate() {
+        ideal[i] = camera
+            .undistort_pixel(c)
+            .map_err(|_| RefineError::Camera(i))?;
+    }
+    let centre = ideal.iter().map(|p| p.coords).sum::<Vector2<f64>>() / 4.0;
+    let bitmap = family
+        .bitmap(detection.id)
+        .map_err(|_| RefineError::UnknownTag(detection.id))?;
+    let cells = family.width_at_border() as usize;
+    let lengths: Vec<f64> = (0..4)
+        .map(|k| (ideal[(k + 1) % 4] - ideal[k]).norm())
+        .collect();
+    let sampler = Sampler {
+        image,
+        camera,
+        gamma: settings.gamma,
+    };
+    let mut lines = [Line::default(); 4];
+    let mut edges = [EdgeFit {
+        sigma_px: 0.0,
+        contrast: 0.0,
+        residual_rms: 0.0,
+        samples: 0,
+    }; 4];
+    let to_image = TagHomography::from_corners(&ideal).ok_or(RefineError::Edge {
+        edge: 0,
+        reason: "the detected quad is degenerate",
+    })?;
+    for k in 0..4 {
+        let (a, b) = (ideal[k], ideal[(k + 1) % 4]);
+        let cell_along = lengths[k] / cells as f64;
+        // Across this edge the cells are as deep as the neighbouring edges are long.
+        let cell_across = (lengths[(k + 1) % 4] + lengths[(k + 3) % 4]) / (2.0 * cells as f64);
+        let cell = cell_along.min(cell_across);
+        if cell < MIN_CELL_PX {
+            return Err(RefineError::TooSmall(cell));
+        }
+        let geometry = EdgeGeometry {
+            a,
+            b,
+            centre,
+            cell_along,
+            cell_across,
+            inner_white: inner_ring(&bitmap, family, k),
+            to_image: &to_image,
+            edge: k,
+            cells,
+        };
+        let (line, fit) = fit_edge(&sampler, &geometry, settings)
+            .map_err(|reason| RefineError::Edge { edge: k, reason })?;
+        lines[k] = line;
+        edges[k] = fit;
+    }
+    let mut corners = [Point2::origin(); 4];
+    for (k, corner) in corners.iter_mut().enumerate() {
+        // Corner k is where edge k−1 (ending there) meets edge k (starting there).
+        let p = lines[(k + 3) % 4]
+            .intersect(&lines[k])
+            .ok_or(RefineError::Edge {
+                edge: k,
+                reason: "neighbouring edges are parallel",
+            })?;
+        if (p - ideal[k]).norm() > 2.0 * settings.max_shift_px {
+            return Err(RefineError::Edge {
+                edge: k,
+                reason: "the refined corner moved too far",
+            });
+        }
+        let xn = camera.pixel_to_normalized(&p);
+        *corner = camera.normalized_to_pixel(&camera.distort(&xn));
+    }
+    Ok(Refined { corners, edges })
+}
+
+/// Reads the recorded image at ideal pixel positions, linearised.
+struct Sampler<'a> {
+    image: &'a GrayImage,
+    camera: &'a CameraModel,
+    gamma: f64,
+}
+
+impl Sampler<'_> {
+    fn at(&self, ideal: &Point2<f64>) -> Option<f64> {
+        let xn = self.camera.pixel_to_normalized(ideal);
+        let p = self.camera.normalized_to_pixel(&self.camera.distort(&xn));
+        let (w, h) = self.image.dimensions();
+        if !(p.x >= 0.0 && p.y >= 0.0 && p.x <= (w - 1) as f64 && p.y <= (h - 1) as f64) {
+            return None;
+        }
+        // Our convention puts pixel centres at whole coordinates, so bilinear weights come
+        // straight from the fractional part.
+        let (x0, y0) = (p.x.floor() as u32, p.y.floor() as u32);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = (p.x - x0 as f64, p.y - y0 as f64);
+        let g = |x, y| self.linear(self.image.get_pixel(x, y).0[0]);
+        let top = g(x0, y0) * (1.0 - fx) + g(x1, y0) * fx;
+        let bottom = g(x0, y1) * (1.0 - fx) + g(x1, y1) * fx;
+        Some(top * (1.0 - fy) + bottom * fy)
+    }
+
+    fn linear(&self, v: u8) -> f64 {
+        if self.gamma == 1.0 {
+            v as f64
+        } else {
+            255.0 * (v as f64 / 255.0).powf(self.gamma)
+        }
+    }
+}
+
+/// A line through `point` along `direction` (unit), ideal pixels.
+#[derive(Debug, Clone, Copy, Default)]
+struct Line {
+    point: Point2<f64>,
+    direction: Vector2<f64>,
+}
+
+impl Line {
+    fn intersect(&self, other: &Line) -> Option<Point2<f64>> {
+        let cross = |a: &Vector2<f64>, b: &Vector2<f64>| a.x * b.y - a.y * b.x;
+        let denom = cross(&self.direction, &other.direction);
+        if denom.abs() < 1e-9 {
+            return None;
+        }
+        let t = cross(&(other.point - self.point), &other.direction) / denom;
+        Some(self.point + t * self.direction)
+    }
+}
+
+/// Colours of the cells one ring inside the black border along edge `k`, from the edge's start
+/// corner to its end corner (`true` = white). The first and last are border cells, always black.
+/// Edges run as the corners do: bottom (0 → 1), right (1 → 2), top (2 → 3), left (3 → 0).
+fn inner_ring(bitmap: &TagBitmap, family: TagFamily, k: usize) -> Vec<bool> {
+    let w = family.width_at_border() as usize;
+    let o = (family.total_width() as usize - w) / 2;
+    (0..w)
+        .map(|j| {
+            let (col, row) = match k {
+                0 => (o + j, o + w - 2),
+                1 => (o + w - 2, o + w - 1 - j),
+                2 => (o + w - 1 - j, o + 1),
+                _ => (o + 1, o + j),
+            };
+            bitmap.is_white(col, row)
+        })
+        .collect()
+}
+
+/// One edge of the black square in ideal pixels, and what lies inside it.
+struct EdgeGeometry<'a> {
+    a: Point2<f64>,
+    b: Point2<f64>,
+    centre: Vector2<f64>,
+    /// Mean cell size along and across the edge, pixels: for windows and sanity limits.
+    cell_along: f64,
+    cell_across: f64,
+    inner_white: Vec<bool>,
+    /// Where the tag's cells lie in the image under perspective, from the detector's corners.
+    to_image: &'a TagHomography,
+    edge: usize,
+    cells: usize,
+}
+
+impl EdgeGeometry<'_> {
+    /// Corner `k` of the black square in tag coordinates ([−1, 1]², AprilTag's order and y down).
+    fn tag_corner(k: usize) -> Vector2<f64> {
+        [
+            Vector2::new(-1.0, 1.0),
+            Vector2::new(1.0, 1.0),
+            Vector2::new(1.0, -1.0),
+            Vector2::new(-1.0, -1.0),
+        ][k % 4]
+    }
+
+    /// The tag-coordinate point a fraction `u` along the edge, moved `depth` cells inwards.
+    fn tag_point(&self, u: f64, depth: f64) -> Vector2<f64> {
+        let (p, q) = (Self::tag_corner(self.edge), Self::tag_corner(self.edge + 1));
+        let on_edge = p + u * (q - p);
+        let inward = -on_edge.component_mul(&Vector2::new(
+            ((q - p).y != 0.0) as i32 as f64,
+            ((q - p).x != 0.0) as i32 as f64,
+        ));
+        on_edge + inward * depth * 2.0 / self.cells as f64
+    }
+
+    /// Positions along the edge (pixels from `a`) of the inner ring's cell boundaries, seen where
+    /// the inner step is: perspective makes far cells shorter.
+    fn inner_boundaries(&self, along: &Vector2<f64>) -> Vec<f64> {
+        (0..=self.cells)
+            .map(|j| {
+                let q = self
+                    .to_image
+                    .map(&self.tag_point(j as f64 / self.cells as f64, 1.0));
+                (q - self.a).dot(along)
+            })
+            .collect()
+    }
+
+    /// Depth (pixels, across the edge) of the black border ring at the profile through `base`.
+    fn ring_depth(&self, base: &Point2<f64>, normal: &Vector2<f64>) -> f64 {
+        let u = self.to_image.edge_fraction(self, base);
+        let inner = self.to_image.map(&self.tag_point(u, 1.0));
+        (base - inner).dot(normal)
+    }
+}
+
+/// The plane homography from tag coordinates ([−1, 1]², y down) to ideal pixels, fixed by the
+/// four corners.
+struct TagHomography {
+    h: nalgebra::Matrix3<f64>,
+    inverse: nalgebra::Matrix3<f64>,
+}
+
+impl TagHomography {
+    fn from_corners(corners: &[Point2<f64>; 4]) -> Option<Self> {
+        let mut a = SMatrix::<f64, 8, 8>::zeros();
+        let mut rhs = SVector::<f64, 8>::zeros();
+        for (k, corner) in corners.iter().enumerate() {
+            let x = EdgeGeometry::tag_corner(k);
+            let (u, v) = (corner.x, corner.y);
+            let r = 2 * k;
+            a.fixed_view_mut::<1, 8>(r, 0).copy_from_slice(&[
+                x.x,
+                x.y,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                -u * x.x,
+                -u * x.y,
+            ]);
+            a.fixed_view_mut::<1, 8>(r + 1, 0).copy_from_slice(&[
+                0.0,
+                0.0,
+                0.0,
+                x.x,
+                x.y,
+                1.0,
+                -v * x.x,
+                -v * x.y,
+            ]);
+            rhs[r] = u;
+            rhs[r + 1] = v;
+        }
+        let sol = a.lu().solve(&rhs)?;
+        let h = nalgebra::Matrix3::new(
+            sol[0], sol[1], sol[2], sol[3], sol[4], sol[5], sol[6], sol[7], 1.0,
+        );
+        Some(TagHomography {
+            inverse: h.try_inverse()?,
+            h,
+        })
+    }
+
+    fn map(&self, x: &Vector2<f64>) -> Point2<f64> {
+        let p = self.h * nalgebra::Vector3::new(x.x, x.y, 1.0);
+        Point2::new(p.x / p.z, p.y / p.z)
+    }
+
+    /// Where along edge `g` (0 at its start, 1 at its end) an image point near it lies.
+    fn edge_fraction(&self, g: &EdgeGeometry, image: &Point2<f64>) -> f64 {
+        let p = self.inverse * nalgebra::Vector3::new(image.x, image.y, 1.0);
+        let x = Vector2::new(p.x / p.z, p.y / p.z);
+        let (a, b) = (
+            EdgeGeometry::tag_corner(g.edge),
+            EdgeGeometry::tag_corner(g.edge + 1),
+        );
+        ((x - a).dot(&(b - a)) / (b - a).norm_squared()).clamp(0.0, 1.0)
+    }
+}
+
+/// One profile sample: its profile, its position along the edge (τ ∈ [−½, ½]), its offset across
+/// it (pixels, positive outwards into the white quiet zone) and the linear grey level there.
+struct Sample {
+    profile: usize,
+    tau: f64,
+    s: f64,
+    value: f64,
+}
+
+/// Parameters of the edge model, in order: edge offset e0 and its change along the edge e1,
+/// black level b0, b1, white level w0, w1, ln σ.
+type Params = SVector<f64, 7>;
+
+/// The standard normal's distribution and density at z, sharing one exponential. The
+/// distribution uses Abramowitz & Stegun 7.1.26 (|error| < 1.5e-7, a millionth of a grey level on
+/// a 100-level edge): the fit evaluates it a few hundred thousand times per tag.
+fn normal_cdf_pdf(z: f64) -> (f64, f64) {
+    const P: f64 = 0.327_591_1;
+    const A: [f64; 5] = [
+        0.254_829_592,
+        -0.284_496_736,
+        1.421_413_741,
+        -1.453_152_027,
+        1.061_405_429,
+    ];
+    let g = (-0.5 * z * z).exp();
+    let pdf = g * (0.5 * std::f64::consts::FRAC_2_SQRT_PI / std::f64::consts::SQRT_2);
+    let x = z.abs() / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + P * x);
+    let poly = t * (A[0] + t * (A[1] + t * (A[2] + t * (A[3] + t * A[4]))));
+    let tail = 0.5 * poly * g;
+    (if z >= 0.0 { 1.0 - tail } else { tail }, pdf)
+}
+
+/// The blurred image of one straight stretch of the border, seen across it:
+///
+/// I(τ, s) = B(τ) + (W(τ) − B(τ))·[Φ((s − e)/σ) + D(t)·(1 − Φ((s − e + c)/σ))]
+///
+/// with B, W and e linear in τ, c the cell depth across the edge, and D(t) ∈ [0, 1] the inner
+/// ring's white fraction at t along the edge, blurred along it by the same σ (a 2-D Gaussian blur
+/// of a product of a step across and a pattern along is the product of the two blurred).
+struct EdgeModel<'a> {
+    geometry: &'a EdgeGeometry<'a>,
+    /// Position along the edge (pixels from its start) of each profile.
+    profile_t: Vec<f64>,
+    /// Depth of the black ring across the edge at each profile, pixels.
+    profile_depth: Vec<f64>,
+    /// Inner ring cell boundaries along the edge, pixels from its start.
+    boundaries: Vec<f64>,
+}
+
+impl EdgeModel<'_> {
+    /// D(t) and dD/d(ln σ) for every profile.
+    fn inner_fractions(&self, sigma: f64) -> Vec<(f64, f64)> {
+        let g = self.geometry;
+        self.profile_t
+            .iter()
+            .map(|&t| {
+                let (mut d, mut dd) = (0.0, 0.0);
+                for (j, &white) in g.inner_white.iter().enumerate() {
+                    if !white {
+                        continue;
+                    }
+                    let z0 = (t - self.boundaries[j]) / sigma;
+                    let z1 = (t - self.boundaries[j + 1]) / sigma;
+                    let ((c0, f0), (c1, f1)) = (normal_cdf_pdf(z0), normal_cdf_pdf(z1));
+                    d += c0 - c1;
+                    dd += -f0 * z0 + f1 * z1;
+                }
+                (d, dd)
+            })
+            .collect()
+    }
+
+    fn eval(&self, p: &Params, sample: &Sample, inner: (f64, f64)) -> (f64, SVector<f64, 7>) {
+        let tau = sample.tau;
+        let e = p[0] + p[1] * tau;
+        let black = p[2] + p[3] * tau;
+        let step = p[4] + p[5] * tau - black;
+        let sigma = p[6].exp();
+        let (d, dd) = inner;
+        let z1 = (sample.s - e) / sigma;
+        let z2 = (sample.s - e + self.profile_depth[sample.profile]) / sigma;
+        let ((c1, f1), (c2, f2)) = (normal_cdf_pdf(z1), normal_cdf_pdf(z2));
+        let shape = c1 + d * (1.0 - c2);
+        let d_e = step * (-f1 + d * f2) / sigma;
+        let d_sigma = step * (-f1 * z1 + d * f2 * z2 + dd * (1.0 - c2));
+        let jac = SVector::<f64, 7>::from([
+            d_e,
+            d_e * tau,
+            1.0 - shape,
+            (1.0 - shape) * tau,
+            shape,
+            shape * tau,
+            d_sigma,
+        ]);
+        (black + step * shape, jac)
+    }
+
+    fn cost(&self, samples: &[Sample], p: &Params) -> f64 {
+        let inner = self.inner_fractions(p[6].exp());
+        samples
+            .iter()
+            .map(|s| (self.eval(p, s, inner[s.profile]).0 - s.value).powi(2))
+            .sum()
+    }
+}
+
+fn fit_edge(
+    sampler: &Sampler,
+    g: &EdgeGeometry,
+    settings: &RefineSettings,
+) -> Result<(Line, EdgeFit), &'static str> {
+    let length = (g.b - g.a).norm();
+    let along = (g.b - g.a) / length;
+    let mut normal = Vector2::new(-along.y, along.x);
+    let mid = g.a + 0.5 * (g.b - g.a);
+    if normal.dot(&(mid.coords - g.centre)) < 0.0 {
+        normal = -normal;
+    }
+    // Inside: the black border ring and a third of the data ring beyond it, whose colours the
+    // model knows; outside: most of the white quiet zone.
+    let reach_in = (1.35 * g.cell_across).min(MAX_REACH_PX);
+    let reach_out = (0.9 * g.cell_across).min(MAX_REACH_PX);
+    let clearance = CORNER_CLEARANCE_CELLS * g.cell_along;
+    let usable = length - 2.0 * clearance;
+    if usable <= 0.0 {
+        return Err("no room between the corners");
+    }
+    let profiles = ((usable / PROFILE_SPACING_PX).round() as usize).clamp(4, MAX_PROFILES);
+    let mut samples = Vec::new();
+    let mut profile_t = Vec::with_capacity(profiles);
+    let mut profile_depth = Vec::with_capacity(profiles);
+    for i in 0..profiles {
+        let t = clearance + usable * (i as f64 + 0.5) / profiles as f64;
+        let tau = t / length - 0.5;
+        let base = g.a + t * along;
+        profile_t.push(t);
+        profile_depth.push(g.ring_depth(&base, &normal));
+        let mut s = -reach_in;
+        while s <= reach_out + 1e-9 {
+            if let Some(value) = sampler.at(&(base + s * normal)) {
+                samples.push(Sample {
+                    profile: i,
+                    tau,
+                    s,
+                    value,
+                });
+            }
+            s += SAMPLE_STEP_PX;
+        }
+    }
+    if samples.len() < 40 {
+        return Err("too few samples inside the image");
+    }
+    let model = EdgeModel {
+        geometry: g,
+        profile_t,
+        profile_depth,
+        boundaries: g.inner_boundaries(&along),
+    };
+    let mut p = initial_guess(&samples, g.cell_across, reach_in, reach_out);
+    // NaN levels (no samples on one side) fail this too.
+    if (p[4] - p[2]).partial_cmp(&settings.min_contrast) != Some(std::cmp::Ordering::Greater) {
+        return Err("no contrast across the edge");
+    }
+    let mut cost = model.cost(&samples, &p);
+    let mut lambda = 1e-3;
+    'outer: for _ in 0..MAX_ITERATIONS {
+        let inner = model.inner_fractions(p[6].exp());
+        let mut h = SMatrix::<f64, 7, 7>::zeros();
+        let mut grad = SVector::<f64, 7>::zeros();
+        for smp in &samples {
+            let (v, j) = model.eval(&p, smp, inner[smp.profile]);
+            h += j * j.transpose();
+            grad += j * (v - smp.value);
+        }
+        loop {
+            if lambda > 1e8 {
+                break 'outer;
+            }
+            let mut damped = h;
+            for d in 0..7 {
+                damped[(d, d)] += lambda * h[(d, d)].max(1e-12);
+            }
+            let Some(step) = damped.cholesky().map(|c| c.solve(&(-grad))) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let candidate = p + step;
+            let new_cost = model.cost(&samples, &candidate);
+            if new_cost < cost {
+                p = candidate;
+                cost = new_cost;
+                lambda = (lambda * 0.3).max(1e-9);
+                if step[0].abs() < 1e-4 && step[1].abs() < 1e-4 {
+                    break 'outer;
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+    }
+    let sigma = p[6].exp();
+    let contrast = p[4] - p[2];
+    if !p.iter().all(|v| v.is_finite()) {
+        return Err("the fit diverged");
+    }
+    if contrast < settings.min_contrast {
+        return Err("no contrast across the edge");
+    }
+    if sigma > g.cell_across || sigma < 0.05 {
+        return Err("the fitted blur does not fit the tag's size");
+    }
+    if p[0].abs() + 0.5 * p[1].abs() > settings.max_shift_px {
+        return Err("the fitted edge moved too far from the detector's");
+    }
+    let point = g.a + 0.5 * length * along + p[0] * normal;
+    let direction = (length * along + p[1] * normal).normalize();
+    Ok((
+        Line { point, direction },
+        EdgeFit {
+            sigma_px: sigma,
+            contrast,
+            residual_rms: (cost / samples.len() as f64).sqrt(),
+            samples: samples.len(),
+        },
+    ))
+}
+
+/// Levels from the black ring's middle and the quiet zone's outer part, a one-pixel blur, the
+/// edge where the detector put it.
+fn initial_guess(samples: &[Sample], cell: f64, reach_in: f64, reach_out: f64) -> Params {
+    let mean = |keep: &dyn Fn(f64) -> bool| {
+        let (sum, n) = samples
+            .iter()
+            .filter(|s| keep(s.s))
+            .fold((0.0, 0.0), |(sum, n), s| (sum + s.value, n + 1.0));
+        if n > 0.0 { sum / n } else { f64::NAN }
+    };
+    let (near, far) = ((0.3 * cell).min(0.5 * reach_in), (0.7 * cell).min(reach_in));
+    let black = mean(&|s| s <= -near && s >= -far);
+    let white = mean(&|s| s >= 0.6 * reach_out);
+    Params::from([0.0, 0.0, black, 0.0, white, 0.0, 0.0])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn model_jacobian_matches_finite_differences() {
+        let corners = [
+            Point2::new(0.0, 0.0),
+            Point2::new(64.0, 0.0),
+            Point2::new(62.0, -60.0),
+            Point2::new(1.0, -63.0),
+        ];
+        let to_image = TagHomography::from_corners(&corners).unwrap();
+        let geometry = EdgeGeometry {
+            a: corners[0],
+            b: corners[1],
+            centre: Vector2::new(32.0, -32.0),
+            cell_along: 8.0,
+            cell_across: 7.5,
+            inner_white: vec![false, true, true, false, true, false, true, false],
+            to_image: &to_image,
+            edge: 0,
+            cells: 8,
+        };
+        let model = EdgeModel {
+            geometry: &geometry,
+            profile_t: vec![7.0, 15.5, 30.0, 40.2],
+            profile_depth: vec![7.4, 7.5, 7.6, 7.7],
+            boundaries: geometry.inner_boundaries(&Vector2::new(1.0, 0.0)),
+        };
+        let p = Params::from([0.3, -0.2, 40.0, 3.0, 180.0, -5.0, 1.7f64.ln()]);
+        for (profile, tau, s) in [
+            (0, -0.4, -1.0),
+            (1, 0.1, -7.2),
+            (2, 0.45, 2.5),
+            (3, 0.0, -8.1),
+        ] {
+            let sample = Sample {
+                profile,
+                tau,
+                s,
+                value: 0.0,
+            };
+            let value = |p: &Params| {
+                let inner = model.inner_fractions(p[6].exp());
+                model.eval(p, &sample, inner[profile]).0
+            };
+            let inner = model.inner_fractions(p[6].exp());
+            let (_, j) = model.eval(&p, &sample, inner[profile]);
+            for k in 0..7 {
+                let h = 1e-6;
+                let (mut a, mut b) = (p, p);
+                a[k] += h;
+                b[k] -= h;
+                let num = (value(&a) - value(&b)) / (2.0 * h);
+                assert!(
+                    (num - j[k]).abs() < 1e-5 * (1.0 + num.abs()),
+                    "param {k}: {num} vs {}",
+                    j[k]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn normal_distribution_matches_libm() {
+        for i in -80..=80 {
+            let z = i as f64 / 10.0;
+            let (c, f) = normal_cdf_pdf(z);
+            let exact = 0.5 * (1.0 + libm::erf(z / std::f64::consts::SQRT_2));
+            assert!((c - exact).abs() < 2e-7, "{z}: {c} vs {exact}");
+            let density = (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt();
+            assert!((f - density).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn lines_intersect_where_they_cross() {
+        let a = Line {
+            point: Point2::new(0.0, 1.0),
+            direction: Vector2::new(1.0, 0.0),
+        };
+        let b = Line {
+            point: Point2::new(3.0, -2.0),
+            direction: Vector2::new(0.0, 1.0),
+        };
+        assert_eq!(a.intersect(&b), Some(Point2::new(3.0, 1.0)));
+        assert_eq!(a.intersect(&a), None);
+    }
+}

@@ -1,0 +1,126 @@
+//! The edge-model refinement (`refine_corners`) against AprilTag 3's own corners, on the same
+//! outdoor renders: the bias that repeated frames cannot average out must go, and the noise must
+//! not grow.
+
+mod common;
+
+use common::*;
+use digsight_vision::render::{RenderSettings, render};
+use digsight_vision::{
+    Detector, DetectorSettings, Distortion, RefineError, RefineSettings, TagFamily, refine_corners,
+};
+
+#[test]
+fn refinement_removes_the_detectors_corner_bias() {
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    println!("0.46 m tag36h11, 1280x960 f=1731, outdoor renders (16 seeds), pixels");
+    println!("distance  yaw | AprilTag spread  bias | refined spread  bias");
+    for distance in [2.0, 5.0, 10.0, 15.0] {
+        for yaw_deg in [0.0f64, 30.0, 50.0] {
+            let scene = board_ahead(tag36h11(0, 0.46), distance, yaw_deg.to_radians());
+            let renders: Vec<_> = (0..16)
+                .map(|seed| render_ahead(&scene, &RenderSettings::outdoor(seed)))
+                .collect();
+            let raw = corner_stats(renders.iter().cloned(), &mut detector, 0);
+            let fine = refined_corner_stats(renders.into_iter(), &mut detector, 0);
+            println!(
+                "{distance:6.1} m {yaw_deg:3.0}° | {:14.3} {:5.3} | {:13.3} {:5.3}",
+                raw.spread, raw.bias, fine.spread, fine.bias
+            );
+            assert_eq!(fine.found, 16);
+            assert!(fine.spread < raw.spread * 1.05, "refinement adds noise");
+            let limit = if yaw_deg <= 30.0 { 0.06 } else { 0.15 };
+            assert!(
+                fine.bias < limit,
+                "refined bias {} px at {distance} m {yaw_deg}°",
+                fine.bias
+            );
+            assert!(fine.bias < raw.bias, "refinement should reduce the bias");
+        }
+    }
+}
+
+#[test]
+fn refinement_follows_lens_distortion() {
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let camera = paper_camera().with_distortion(Distortion {
+        k1: -0.20,
+        k2: 0.05,
+        ..Default::default()
+    });
+    // Off-axis, where the distortion bends the tag's edges most.
+    let mut worst: f64 = 0.0;
+    for seed in 0..6 {
+        let mut scene = board_ahead(tag36h11(4, 0.46), 4.0, 0.4);
+        scene.markers[0].pose.translation.vector.x += 1.3;
+        scene.markers[0].pose.translation.vector.z -= 0.8;
+        let r = render(
+            &camera,
+            &camera_pose(),
+            &scene,
+            &RenderSettings::clean().with_seed(seed),
+        )
+        .unwrap();
+        let d = detector.detect(&r.image).unwrap();
+        let refined = refine_corners(&r.image, &camera, &d[0], &RefineSettings::default()).unwrap();
+        let truth = r.truth_for(TagFamily::Tag36h11, 4).unwrap();
+        for (c, t) in refined.corners.iter().zip(&truth.corners) {
+            worst = worst.max((c - t).norm());
+        }
+    }
+    println!("distorted camera, off-axis tag: worst refined corner {worst:.4} px");
+    assert!(worst < 0.05, "{worst} px");
+}
+
+#[test]
+fn a_gamma_encoded_camera_is_linearised_before_fitting() {
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let gamma = 2.2;
+    let settings = RenderSettings {
+        gamma,
+        defocus_sigma_px: 2.0,
+        ..RenderSettings::clean()
+    };
+    let scene = board_ahead(tag36h11(0, 0.46), 6.0, 0.3);
+    let bias = |refine: &RefineSettings, detector: &mut Detector| {
+        let camera = paper_camera();
+        let renders = (0..4).map(|seed| render_ahead(&scene, &settings.clone().with_seed(seed)));
+        corner_stats_with(renders, 0, |r| {
+            let d = detector.detect(&r.image).unwrap();
+            Some(
+                refine_corners(&r.image, &camera, &d[0], refine)
+                    .unwrap()
+                    .corners,
+            )
+        })
+        .bias
+    };
+    let linearised = bias(
+        &RefineSettings {
+            gamma,
+            ..Default::default()
+        },
+        &mut detector,
+    );
+    let naive = bias(&RefineSettings::default(), &mut detector);
+    println!(
+        "gamma 2.2, 2 px blur: corner bias {naive:.3} px fitted as linear, {linearised:.3} px linearised"
+    );
+    assert!(linearised < 0.05 && naive > 10.0 * linearised);
+}
+
+#[test]
+fn families_without_a_quiet_zone_are_left_as_detected() {
+    let mut detector = Detector::new(DetectorSettings {
+        families: vec![TagFamily::TagStandard41h12],
+        ..Default::default()
+    })
+    .unwrap();
+    let board = digsight_vision::MarkerBoard::single(TagFamily::TagStandard41h12, 2, 0.3);
+    let r = render_ahead(&board_ahead(board, 4.0, 0.0), &RenderSettings::clean());
+    let d = detector.detect(&r.image).unwrap();
+    assert_eq!(
+        refine_corners(&r.image, &paper_camera(), &d[0], &RefineSettings::default()),
+        Err(RefineError::ReversedBorder(TagFamily::TagStandard41h12))
+    );
+}
