@@ -40,15 +40,19 @@ fn rendered_edge_lies_where_the_camera_model_projects_it() {
         let scene = board_ahead(tag36h11(0, 0.46), 5.0, 0.0);
         let r = render(&camera, &camera_pose(), &scene, &settings).unwrap();
         let truth = r.truth[0].corners;
-        // Row through the middle of the tag: it crosses the left black border from the white
-        // quiet zone; the border's outer edge is the line from corner 3 (top-left) to 0.
-        let v = ((truth[0].y + truth[3].y) / 2.0).round() as usize;
-        let row = &r.image.as_raw()[v * 1280..(v + 1) * 1280];
-        let edge_true = truth[3].x
-            + (truth[0].x - truth[3].x) * (v as f64 - truth[3].y) / (truth[0].y - truth[3].y);
-        let from = (edge_true - 6.0) as usize;
-        let found = step_edge(row, from, from + 12, dark, light);
-        worst = worst.max((found - edge_true).abs());
+        // Rows through the middle of the tag cross the left black border from the white quiet
+        // zone; the border's outer edge is the line from corner 3 (top-left) to 0. The
+        // supersampling's jitter differs from pixel to pixel, so 21 rows are averaged.
+        let mid = ((truth[0].y + truth[3].y) / 2.0).round() as usize;
+        let mut error = 0.0;
+        for v in mid - 10..=mid + 10 {
+            let row = &r.image.as_raw()[v * 1280..(v + 1) * 1280];
+            let edge_true = truth[3].x
+                + (truth[0].x - truth[3].x) * (v as f64 - truth[3].y) / (truth[0].y - truth[3].y);
+            let from = (edge_true - 6.0) as usize;
+            error += (step_edge(row, from, from + 12, dark, light) - edge_true) / 21.0;
+        }
+        worst = worst.max(error.abs());
     }
     println!("rendered edge vs camera model: worst {worst:.4} px");
     assert!(

@@ -17,25 +17,33 @@ fn corner_error_by_distance_and_angle() {
     println!(
         "outdoor = RenderSettings::outdoor (σ_u 0.1–0.2 px), 10 renders each; clean = 1 render"
     );
-    println!("distance  angle  found  outdoor rms  spread  bias | clean rms");
+    println!(
+        "distance  angle  found  outdoor rms  spread  bias | clean rms | refined rms  spread  bias"
+    );
     for distance in [2.0, 5.0, 10.0, 15.0] {
         for angle_deg in [0.0f64, 45.0] {
             let scene = board_ahead(tag36h11(0, 0.46), distance, angle_deg.to_radians());
-            let renders = (0..10).map(|seed| render_ahead(&scene, &RenderSettings::outdoor(seed)));
-            let outdoor = corner_stats(renders, &mut detector, 0);
+            let renders: Vec<_> = (0..10)
+                .map(|seed| render_ahead(&scene, &RenderSettings::outdoor(seed)))
+                .collect();
+            let outdoor = corner_stats(renders.iter().cloned(), &mut detector, 0);
+            let refined = refined_corner_stats(renders.into_iter(), &mut detector, 0);
             let clean = corner_stats(
                 std::iter::once(render_ahead(&scene, &RenderSettings::clean())),
                 &mut detector,
                 0,
             );
             println!(
-                "{distance:6.1} m  {angle_deg:4.0}°  {:2}/{:2}  {:10.3}  {:6.3}  {:5.3} | {:8.3}",
+                "{distance:6.1} m  {angle_deg:4.0}°  {:2}/{:2}  {:10.3}  {:6.3}  {:5.3} | {:8.3} | {:10.3}  {:6.3}  {:5.3}",
                 outdoor.found,
                 outdoor.renders,
                 outdoor.rms,
                 outdoor.spread,
                 outdoor.bias,
-                clean.rms
+                clean.rms,
+                refined.rms,
+                refined.spread,
+                refined.bias
             );
             assert_eq!(
                 outdoor.found, outdoor.renders,
@@ -43,7 +51,17 @@ fn corner_error_by_distance_and_angle() {
             );
             assert_eq!(clean.found, 1);
             assert!(outdoor.rms < 0.6, "outdoor corner RMS {} px", outdoor.rms);
+            assert!(
+                refined.rms < outdoor.rms,
+                "refinement must not make corners worse"
+            );
+            assert!(refined.rms < 0.25, "refined corner RMS {} px", refined.rms);
             assert!(clean.rms < 0.35, "clean corner RMS {} px", clean.rms);
+            assert!(
+                refined.rms < outdoor.rms,
+                "refinement must not make corners worse"
+            );
+            assert!(refined.rms < 0.25, "refined corner RMS {} px", refined.rms);
         }
     }
 }
