@@ -37,6 +37,11 @@ pub struct RefineSettings {
     /// A fitted edge may move this far (ideal pixels) from the detector's; further means the fit
     /// locked onto something else.
     pub max_shift_px: f64,
+    /// Ratio of the corners' real spread to the spread the edge fits predict from their own
+    /// residuals, which take neighbouring samples as independent (bilinear sampling, blur and JPEG
+    /// make them less so). Measured, by the paper's fig. 11 method, in
+    /// `server/vision/tests/corner_covariance.rs`.
+    pub covariance_scale: f64,
 }
 
 impl Default for RefineSettings {
@@ -45,6 +50,7 @@ impl Default for RefineSettings {
             gamma: 1.0,
             min_contrast: 8.0,
             max_shift_px: 3.0,
+            covariance_scale: 1.0,
         }
     }
 }
@@ -81,6 +87,11 @@ pub struct EdgeFit {
 pub struct Refined {
     /// Corners in AprilTag's order, our pixel convention.
     pub corners: [Point2<f64>; 4],
+    /// Covariance of the corners, px², ordered (u₀, v₀, u₁, v₁, …): propagated from the four edge
+    /// fits, so corners that share an edge are correlated — strongly, and negatively along the
+    /// edge's normal (an edge fitted a little rotated moves its two ends opposite ways). Scaled
+    /// by `RefineSettings::covariance_scale`.
+    pub covariance: SMatrix<f64, 8, 8>,
     pub edges: [EdgeFit; 4],
 }
 
@@ -127,7 +138,7 @@ pub fn refine_corners(
         camera,
         gamma: settings.gamma,
     };
-    let mut lines = [Line::default(); 4];
+    let mut fitted = Vec::with_capacity(4);
     let mut edges = [EdgeFit {
         sigma_px: 0.0,
         contrast: 0.0,
@@ -158,11 +169,61 @@ pub fn refine_corners(
             edge: k,
             cells,
         };
-        let (line, fit) = fit_edge(&sampler, &geometry, settings)
+        let (edge, fit) = fit_edge(&sampler, &geometry, settings)
             .map_err(|reason| RefineError::Edge { edge: k, reason })?;
-        lines[k] = line;
+        fitted.push(edge);
         edges[k] = fit;
     }
+    let offsets: [Vector2<f64>; 4] = [0, 1, 2, 3].map(|k| fitted[k].offset);
+    let corners = corners_from(&fitted, &offsets, camera)?;
+    for (k, c) in corners.iter().enumerate() {
+        if (c - detection.corners[k]).norm() > 2.0 * settings.max_shift_px {
+            return Err(RefineError::Edge {
+                edge: k,
+                reason: "the refined corner moved too far",
+            });
+        }
+    }
+    // d corners / d (e0, e1) of each edge, by central differences: the intersection and the
+    // distortion are smooth and cheap, the fit is not repeated.
+    let mut jacobian = SMatrix::<f64, 8, 8>::zeros();
+    const H: f64 = 1e-4;
+    for col in 0..8 {
+        let (mut plus, mut minus) = (offsets, offsets);
+        plus[col / 2][col % 2] += H;
+        minus[col / 2][col % 2] -= H;
+        let (a, b) = (
+            corners_from(&fitted, &plus, camera)?,
+            corners_from(&fitted, &minus, camera)?,
+        );
+        for k in 0..4 {
+            let d = (a[k] - b[k]) / (2.0 * H);
+            jacobian[(2 * k, col)] = d.x;
+            jacobian[(2 * k + 1, col)] = d.y;
+        }
+    }
+    let mut lines_cov = SMatrix::<f64, 8, 8>::zeros();
+    for (k, f) in fitted.iter().enumerate() {
+        lines_cov
+            .fixed_view_mut::<2, 2>(2 * k, 2 * k)
+            .copy_from(&f.offset_covariance);
+    }
+    let covariance =
+        jacobian * lines_cov * jacobian.transpose() * settings.covariance_scale.powi(2);
+    Ok(Refined {
+        corners,
+        covariance,
+        edges,
+    })
+}
+
+/// The corners (recorded pixels) where the fitted edges meet, for given edge offsets.
+fn corners_from(
+    fitted: &[FittedEdge],
+    offsets: &[Vector2<f64>; 4],
+    camera: &CameraModel,
+) -> Result<[Point2<f64>; 4], RefineError> {
+    let lines: Vec<Line> = fitted.iter().zip(offsets).map(|(f, e)| f.line(e)).collect();
     let mut corners = [Point2::origin(); 4];
     for (k, corner) in corners.iter_mut().enumerate() {
         // Corner k is where edge k−1 (ending there) meets edge k (starting there).
@@ -172,16 +233,32 @@ pub fn refine_corners(
                 edge: k,
                 reason: "neighbouring edges are parallel",
             })?;
-        if (p - ideal[k]).norm() > 2.0 * settings.max_shift_px {
-            return Err(RefineError::Edge {
-                edge: k,
-                reason: "the refined corner moved too far",
-            });
-        }
         let xn = camera.pixel_to_normalized(&p);
         *corner = camera.normalized_to_pixel(&camera.distort(&xn));
     }
-    Ok(Refined { corners, edges })
+    Ok(corners)
+}
+
+/// A fitted edge: the detector's edge moved across itself by e0 at its middle and turned so the
+/// move changes by e1 from end to end.
+struct FittedEdge {
+    a: Point2<f64>,
+    along: Vector2<f64>,
+    normal: Vector2<f64>,
+    length: f64,
+    /// (e0, e1), ideal pixels.
+    offset: Vector2<f64>,
+    /// Their covariance from the fit, px².
+    offset_covariance: nalgebra::Matrix2<f64>,
+}
+
+impl FittedEdge {
+    fn line(&self, e: &Vector2<f64>) -> Line {
+        Line {
+            point: self.a + 0.5 * self.length * self.along + e[0] * self.normal,
+            direction: (self.length * self.along + e[1] * self.normal).normalize(),
+        }
+    }
 }
 
 /// Reads the recorded image at ideal pixel positions, linearised.
@@ -492,7 +569,7 @@ fn fit_edge(
     sampler: &Sampler,
     g: &EdgeGeometry,
     settings: &RefineSettings,
-) -> Result<(Line, EdgeFit), &'static str> {
+) -> Result<(FittedEdge, EdgeFit), &'static str> {
     let length = (g.b - g.a).norm();
     let along = (g.b - g.a) / length;
     let mut normal = Vector2::new(-along.y, along.x);
@@ -511,6 +588,7 @@ fn fit_edge(
     }
     let profiles = ((usable / PROFILE_SPACING_PX).round() as usize).clamp(4, MAX_PROFILES);
     let mut samples = Vec::new();
+    let mut expected = 0usize;
     let mut profile_t = Vec::with_capacity(profiles);
     let mut profile_depth = Vec::with_capacity(profiles);
     for i in 0..profiles {
@@ -521,6 +599,7 @@ fn fit_edge(
         profile_depth.push(g.ring_depth(&base, &normal));
         let mut s = -reach_in;
         while s <= reach_out + 1e-9 {
+            expected += 1;
             if let Some(value) = sampler.at(&(base + s * normal)) {
                 samples.push(Sample {
                     profile: i,
@@ -532,8 +611,10 @@ fn fit_edge(
             s += SAMPLE_STEP_PX;
         }
     }
-    if samples.len() < 40 {
-        return Err("too few samples inside the image");
+    // A tag cut by the image border: the part that is missing is where the fit would be
+    // least constrained, and AprilTag's corners there are guesses.
+    if samples.len() < 40 || samples.len() * 20 < expected * 19 {
+        return Err("the edge runs off the image");
     }
     let model = EdgeModel {
         geometry: g,
@@ -597,10 +678,26 @@ fn fit_edge(
     if p[0].abs() + 0.5 * p[1].abs() > settings.max_shift_px {
         return Err("the fitted edge moved too far from the detector's");
     }
-    let point = g.a + 0.5 * length * along + p[0] * normal;
-    let direction = (length * along + p[1] * normal).normalize();
+    // Gauss–Newton covariance of the parameters, with the noise the residuals show.
+    let inner = model.inner_fractions(sigma);
+    let mut h = SMatrix::<f64, 7, 7>::zeros();
+    for smp in &samples {
+        let (_, j) = model.eval(&p, smp, inner[smp.profile]);
+        h += j * j.transpose();
+    }
+    let noise = cost / (samples.len() as f64 - 7.0);
+    let inflation = correlation_inflation(&model, &p, &samples);
+    let cov = h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
+    let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
     Ok((
-        Line { point, direction },
+        FittedEdge {
+            a: g.a,
+            along,
+            normal,
+            length,
+            offset: Vector2::new(p[0], p[1]),
+            offset_covariance,
+        },
         EdgeFit {
             sigma_px: sigma,
             contrast,
@@ -608,6 +705,41 @@ fn fit_edge(
             samples: samples.len(),
         },
     ))
+}
+
+/// How much more the fit's parameters vary than independent samples would let them: neighbouring
+/// samples share pixels (bilinear reads one pixel apart), and blur-free sensor noise that passed
+/// through JPEG is correlated over a few pixels. From the residuals' lag-one correlations across
+/// the edge (within a profile) and along it (between neighbouring profiles), as
+/// (1 + 2ρ_across)(1 + 2ρ_along), the variance factor of a mean of an AR(1)-like sequence.
+fn correlation_inflation(model: &EdgeModel, p: &Params, samples: &[Sample]) -> f64 {
+    let inner = model.inner_fractions(p[6].exp());
+    let residual: Vec<f64> = samples
+        .iter()
+        .map(|s| model.eval(p, s, inner[s.profile]).0 - s.value)
+        .collect();
+    let total: f64 = residual.iter().map(|r| r * r).sum();
+    let (mut across, mut along) = (0.0, 0.0);
+    for i in 1..samples.len() {
+        if samples[i].profile == samples[i - 1].profile {
+            across += residual[i] * residual[i - 1];
+        }
+    }
+    // Samples of neighbouring profiles at the same offset across the edge.
+    let per_profile = samples
+        .iter()
+        .filter(|s| s.profile == samples[0].profile)
+        .count();
+    for i in per_profile..samples.len() {
+        let j = i - per_profile;
+        if samples[i].profile == samples[j].profile + 1
+            && (samples[i].s - samples[j].s).abs() < 1e-9
+        {
+            along += residual[i] * residual[j];
+        }
+    }
+    let rho = |c: f64| (c / total).clamp(0.0, 0.95);
+    (1.0 + 2.0 * rho(across)) * (1.0 + 2.0 * rho(along))
 }
 
 /// Levels from the black ring's middle and the quiet zone's outer part, a one-pixel blur, the

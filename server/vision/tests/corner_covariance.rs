@@ -1,0 +1,64 @@
+//! The refinement's corner covariance against the corners' real spread over repeated renders of a
+//! static scene (the paper's fig. 11 method, applied to the whole 8×8 covariance, correlations
+//! included).
+
+mod common;
+
+use common::*;
+use digsight_vision::render::RenderSettings;
+use digsight_vision::{Detector, DetectorSettings, RefineSettings, refine_corners};
+use nalgebra::{SMatrix, SVector};
+
+#[test]
+fn predicted_corner_covariance_matches_the_spread() {
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let camera = paper_camera();
+    println!("outdoor renders, 40 per row; NEES/8 of the 8-vector of corners about their mean");
+    println!("distance  yaw  spread/predicted  NEES/8");
+    let (mut spread_total, mut predicted_total) = (0.0, 0.0);
+    for distance in [3.0, 5.0, 10.0, 15.0] {
+        for yaw_deg in [0.0f64, 35.0] {
+            let scene = board_ahead(tag36h11(0, 0.46), distance, yaw_deg.to_radians());
+            let mut xs = Vec::new();
+            let mut covs = Vec::new();
+            for seed in 0..40 {
+                let r = render_ahead(&scene, &RenderSettings::outdoor(seed));
+                let d = detector.detect(&r.image).unwrap();
+                let d = d.iter().find(|d| d.id == 0).unwrap();
+                let f = refine_corners(&r.image, &camera, d, &RefineSettings::default()).unwrap();
+                xs.push(SVector::<f64, 8>::from_iterator(
+                    f.corners.iter().flat_map(|c| [c.x, c.y]),
+                ));
+                covs.push(f.covariance);
+            }
+            let n = xs.len() as f64;
+            let mean = xs.iter().sum::<SVector<f64, 8>>() / n;
+            let pred = covs.iter().sum::<SMatrix<f64, 8, 8>>() / n;
+            let inv = pred.try_inverse().unwrap();
+            let nees: f64 = xs
+                .iter()
+                .map(|x| ((x - mean).transpose() * inv * (x - mean))[0])
+                .sum::<f64>()
+                / (n - 1.0);
+            let spread: f64 = xs.iter().map(|x| (x - mean).norm_squared()).sum::<f64>() / (n - 1.0);
+            let ratio = (spread / pred.trace()).sqrt();
+            println!(
+                "{distance:6.1} m {yaw_deg:4.0}°  {ratio:16.3}  {:6.3}",
+                nees / 8.0
+            );
+            spread_total += spread;
+            predicted_total += pred.trace();
+            // The statistical spread of NEES/8 over 40 renders is about ±0.08; the correlation
+            // model is not perfect (JPEG's 8-pixel blocks when a cell is about as wide), so the
+            // bound is looser than that.
+            assert!(
+                (0.75..1.4).contains(&(nees / 8.0)),
+                "NEES/8 {} at {distance} m {yaw_deg}°",
+                nees / 8.0
+            );
+        }
+    }
+    let pooled = (spread_total / predicted_total).sqrt();
+    println!("pooled spread / predicted = {pooled:.3}");
+    assert!((0.9..1.1).contains(&pooled), "{pooled}");
+}
