@@ -28,6 +28,7 @@ fn detections(camera: &CameraModel, board: &MarkerBoard, pose: &Isometry3<f64>) 
             corners: board
                 .tag_corners(&tag)
                 .map(|c| camera.project(&(pose * c)).expect("in front") + noise()),
+            corner_covariance: None,
         })
         .collect()
 }

@@ -10,14 +10,16 @@
 //!   Constraints are calibrations and surveys, trusted to their covariance: no robust loss.
 //!
 //! The normal equations are dense (6n × 6n for n variable groups) and solved by Cholesky. That is
-//! the right tool up to ~40 groups (a 240 × 240 factorisation is well under a millisecond); a
-//! site with hundreds of independently moving bodies would want the sparse Schur complement.
+//! the right tool up to ~40 groups: with 33 groups (198 unknowns) a whole solve takes ~14 ms, two
+//! LM runs of ~11 iterations (bench `bundle_adjustment`); a site with hundreds of independently
+//! moving bodies would want the sparse Schur complement.
 //!
 //! Gating: after each solve, a tag observation's χ² is the sum of its 8 squared whitened
-//! residuals (no robust loss). Observations above the `gate_probability` quantile of χ²(8)
-//! are rejected — all at once, since the robust loss keeps one gross error from inflating its
-//! neighbours' χ² — and the problem is solved again without them, up to `max_gating_rounds`
-//! times. χ²(8) is conservative: the fit absorbs up to 6 of the 8 degrees of freedom of a tag
+//! residuals (no robust loss). If any is above the `gate_probability` quantile of χ²(8), the
+//! worst is rejected and the problem solved again without it, up to `max_gating_rounds` times.
+//! Worst first, because a gross error still biases the poses its neighbours share: with a 20 px
+//! shift on one tag of a 2×2 board, a good neighbour also crossed the gate until the bad one
+//! was gone. χ²(8) is conservative: the fit absorbs up to 6 of the 8 degrees of freedom of a tag
 //! that alone determines its group, so a tag without redundancy (one tag, one camera) cannot be
 //! rejected — no estimator could tell it is wrong.
 //!
@@ -25,18 +27,20 @@
 //! to the centroid of the initialised cameras and markers.
 
 use digsight_vision::CameraError;
-use nalgebra::{DMatrix, DVector, Isometry3, Matrix6, Translation3, Vector3, Vector6};
+use nalgebra::{
+    DMatrix, DVector, Isometry3, Matrix6, SMatrix, SVector, Translation3, Vector3, Vector6,
+};
 
 use crate::chi_square::chi_square_quantile;
 use crate::covariance::{Estimate, invert_information};
 use crate::graph::{Network, NodeId, NodeKind, constraint_residual};
-use crate::initialisation::{Initialisation, initialise};
+use crate::initialisation::{AMBIGUITY_MARGIN, BEHIND_CAMERA_S, Initialisation, initialise};
 use crate::marker_pose::{LmSettings, MAX_DAMPING, MarkerPoseSettings};
 use crate::observation::{
     Frame, ObservationError, Resolved, corner_error, corner_residual, resolve,
 };
 use crate::robust::Loss;
-use crate::se3::exp_se3;
+use crate::se3::{exp_se3, local_left};
 
 /// Default σ_u, px (paper fig. 11; DESIGN.md).
 pub const DEFAULT_SIGMA_U_PX: f64 = 0.2;
@@ -55,13 +59,15 @@ pub struct SolveSettings {
     pub loss: Loss,
     /// Observations with χ² above this quantile of χ²(8) are rejected.
     pub gate_probability: f64,
-    /// How many times the problem may be re-solved after rejecting outliers (0: no gating).
+    /// How many times the problem may be re-solved after rejecting an outlier (the worst per
+    /// round; 0: no gating).
     pub max_gating_rounds: usize,
     /// Levenberg–Marquardt settings (shared with the single-marker refinement).
     pub lm: LmSettings,
     /// Single-marker poses for the initialisation.
     pub marker_pose: MarkerPoseSettings,
-    /// Up to this many ambiguous tree edges all 2ᵏ combinations are tried; beyond, greedy flips.
+    /// Up to this many ambiguous tree edges all 2ᵏ combinations are solved and compared; beyond,
+    /// greedy single flips. Each combination costs one LM run.
     pub max_exhaustive_ambiguities: usize,
 }
 
@@ -71,10 +77,10 @@ impl Default for SolveSettings {
             sigma_u_px: DEFAULT_SIGMA_U_PX,
             loss: Loss::default(),
             gate_probability: DEFAULT_GATE_PROBABILITY,
-            max_gating_rounds: 3,
+            max_gating_rounds: 5,
             lm: LmSettings::default(),
             marker_pose: MarkerPoseSettings::default(),
-            max_exhaustive_ambiguities: 10,
+            max_exhaustive_ambiguities: 4,
         }
     }
 }
@@ -97,11 +103,11 @@ impl SolveSettings {
         {
             return bad("loss.k", k, "must be positive and finite");
         }
-        if self.max_exhaustive_ambiguities > 20 {
+        if self.max_exhaustive_ambiguities > 12 {
             return bad(
                 "max_exhaustive_ambiguities",
                 self.max_exhaustive_ambiguities as f64,
-                "2^k combinations: at most 20",
+                "costs 2^k solves: at most 12",
             );
         }
         Ok(())
@@ -226,7 +232,8 @@ impl Solution {
         self.rms_px
     }
 
-    /// LM iterations, summed over the gating rounds.
+    /// LM iterations, summed over every run (each scored ambiguity combination, each gating
+    /// round).
     pub fn iterations(&self) -> usize {
         self.iterations
     }
@@ -246,14 +253,43 @@ impl Solution {
         self.gating_exhausted
     }
 
+    /// Ambiguous tree edges whose other IPPE solution the frame cannot rule out (flip margin
+    /// below [`AMBIGUITY_MARGIN`]): the estimate of everything beyond such an edge may be the
+    /// mirror solution. Empty when every ambiguity was resolved by a loop or none arose.
+    pub fn unresolved_ambiguities(&self) -> Vec<&crate::InitEdge> {
+        self.initialisation
+            .edges()
+            .iter()
+            .filter(|e| {
+                // NaN (the other combination was never scored) counts as unresolved.
+                e.in_tree
+                    && e.ambiguous
+                    && (e.flip_margin.is_nan() || e.flip_margin < AMBIGUITY_MARGIN)
+            })
+            .collect()
+    }
+
     /// The χ² threshold used by the gate.
     pub fn gate_chi2(&self) -> f64 {
         self.gate_chi2
     }
 }
 
+/// One LM run from one combination of initial poses.
+struct Attempt {
+    /// `T_work_root` per node index.
+    poses: Vec<Option<Isometry3<f64>>>,
+    status: Vec<ObservationStatus>,
+    rejected: Vec<Rejection>,
+    /// Converged robust cost plus the behind-camera penalty of pre-rejected observations.
+    cost: f64,
+    iterations: usize,
+    converged: bool,
+}
+
 /// Estimates every group reachable from the world from one frame: initialisation by graph
-/// paths, robust LM, χ² gating, covariance. See the module documentation.
+/// paths, robust LM (from every combination of ambiguous initial solutions), χ² gating,
+/// covariance. See the module documentation.
 pub fn solve(
     net: &Network,
     frame: &Frame,
@@ -261,29 +297,28 @@ pub fn solve(
 ) -> Result<Solution, SolveError> {
     settings.validate()?;
     let obs = resolve(net, frame)?;
-    let initialisation = initialise(net, &obs, settings);
+    let mut initialisation = initialise(net, &obs, settings);
     let offset = centroid(net, &initialisation.group_pose);
     let to_work = Translation3::from(-offset);
-    let mut poses: Vec<Option<Isometry3<f64>>> = initialisation
-        .group_pose
-        .iter()
-        .map(|p| p.map(|t| to_work * t))
-        .collect();
     let sigma = settings.sigma_u_px;
     let gate_chi2 = chi_square_quantile(8.0, settings.gate_probability);
+    let behind_penalty = 4.0 * settings.loss.rho(BEHIND_CAMERA_S * BEHIND_CAMERA_S);
 
-    let mut status = vec![ObservationStatus::Unused; obs.len()];
-    let mut rejected = Vec::new();
-    let posed = |poses: &[Option<Isometry3<f64>>], i: usize| poses[net.root_of(i)].is_some();
-    for (k, o) in obs.iter().enumerate() {
-        if !(posed(&poses, o.camera) && posed(&poses, o.marker)) {
-            continue;
-        }
-        // A corner behind its camera under the initial poses cannot be linearised: the
-        // detection contradicts the initial geometry (a false decode matched to a far marker).
-        match chi2_of(net, o, &poses, sigma) {
-            Some(_) => status[k] = ObservationStatus::Inlier,
-            None => {
+    let attempt = |world: &[Option<Isometry3<f64>>]| -> Result<Attempt, SolveError> {
+        let mut poses: Vec<Option<Isometry3<f64>>> =
+            world.iter().map(|p| p.map(|t| to_work * t)).collect();
+        let mut status = vec![ObservationStatus::Unused; obs.len()];
+        let mut rejected = Vec::new();
+        for (k, o) in obs.iter().enumerate() {
+            if !(posed(net, &poses, o.camera) && posed(net, &poses, o.marker)) {
+                continue;
+            }
+            // A corner behind its camera under the initial poses cannot be linearised: the
+            // detection contradicts the initial geometry (a false decode matched to a far
+            // marker, or a wrong mirror solution elsewhere on the path).
+            if chi2_of(net, o, &poses, sigma).is_some() {
+                status[k] = ObservationStatus::Inlier;
+            } else {
                 status[k] = ObservationStatus::Rejected;
                 rejected.push(Rejection {
                     camera: net.id(o.camera),
@@ -294,45 +329,89 @@ pub fn solve(
                 });
             }
         }
-    }
-
-    let mut iterations = 0;
-    let mut converged;
-    let mut rounds = 0;
-    let mut gating_exhausted = false;
-    loop {
         prune_unreachable(net, &obs, &mut status, &mut poses);
         let problem = Problem::new(net, &obs, &status, &poses, sigma);
-        let (it, conv) = levenberg_marquardt(&problem, &mut poses, &settings.loss, &settings.lm)?;
-        iterations += it;
-        converged = conv;
-        rounds += 1;
-        let outliers: Vec<(usize, f64)> = obs
+        let (iterations, converged, cost) =
+            levenberg_marquardt(&problem, &mut poses, &settings.loss, &settings.lm)?;
+        Ok(Attempt {
+            cost: cost + behind_penalty * rejected.len() as f64,
+            poses,
+            status,
+            rejected,
+            iterations,
+            converged,
+        })
+    };
+    let same_minimum =
+        |a: &Result<Attempt, SolveError>, b: &Result<Attempt, SolveError>| match (a, b) {
+            (Ok(a), Ok(b)) => a.poses.iter().zip(&b.poses).all(|(p, q)| match (p, q) {
+                (Some(p), Some(q)) => {
+                    let d = local_left(p, q);
+                    d.fixed_rows::<3>(0).norm() < SAME_MINIMUM_TOLERANCE
+                        && (p.translation.vector - q.translation.vector).norm()
+                            < SAME_MINIMUM_TOLERANCE
+                }
+                (None, None) => true,
+                _ => false,
+            }),
+            _ => false,
+        };
+    let mut total_iterations = 0;
+    let chosen = initialisation.resolve_ambiguities(
+        settings.max_exhaustive_ambiguities,
+        |world| {
+            let a = attempt(world);
+            if let Ok(a) = &a {
+                total_iterations += a.iterations;
+            }
+            a
+        },
+        |a| a.as_ref().map_or(f64::INFINITY, |a| a.cost),
+        same_minimum,
+    )?;
+    let Attempt {
+        mut poses,
+        mut status,
+        mut rejected,
+        iterations: _,
+        mut converged,
+        ..
+    } = chosen;
+    let mut iterations = total_iterations;
+
+    // Gating, worst first: one gross error biases its neighbours' χ² too (through the poses
+    // they share), so only the worst observation is removed before re-solving; the others
+    // are judged again without it.
+    let mut rounds = 1;
+    let mut gating_exhausted = false;
+    loop {
+        let worst = obs
             .iter()
             .enumerate()
             .filter(|(k, _)| status[*k] == ObservationStatus::Inlier)
-            .filter_map(|(k, o)| {
-                let chi2 = chi2_of(net, o, &poses, sigma).unwrap_or(f64::INFINITY);
-                (chi2 > gate_chi2).then_some((k, chi2))
-            })
-            .collect();
-        if outliers.is_empty() {
-            break;
-        }
+            .map(|(k, o)| (k, chi2_of(net, o, &poses, sigma).unwrap_or(f64::INFINITY)))
+            .filter(|&(_, chi2)| chi2 > gate_chi2)
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        let Some((k, chi2)) = worst else { break };
         if rounds > settings.max_gating_rounds {
             gating_exhausted = true;
             break;
         }
-        for (k, chi2) in outliers {
-            status[k] = ObservationStatus::Rejected;
-            rejected.push(Rejection {
-                camera: net.id(obs[k].camera),
-                marker: net.id(obs[k].marker),
-                tag_id: obs[k].tag_id,
-                chi2,
-                round: rounds,
-            });
-        }
+        status[k] = ObservationStatus::Rejected;
+        rejected.push(Rejection {
+            camera: net.id(obs[k].camera),
+            marker: net.id(obs[k].marker),
+            tag_id: obs[k].tag_id,
+            chi2,
+            round: rounds,
+        });
+        prune_unreachable(net, &obs, &mut status, &mut poses);
+        let problem = Problem::new(net, &obs, &status, &poses, sigma);
+        let (it, conv, _) =
+            levenberg_marquardt(&problem, &mut poses, &settings.loss, &settings.lm)?;
+        iterations += it;
+        converged = conv;
+        rounds += 1;
     }
 
     // Covariance at the solution: least-squares information of the inliers and constraints.
@@ -345,7 +424,7 @@ pub fn solve(
     let mut reports = Vec::with_capacity(obs.len());
     let (mut sse, mut corners) = (0.0, 0usize);
     for (k, o) in obs.iter().enumerate() {
-        let posed_now = posed(&poses, o.camera) && posed(&poses, o.marker);
+        let posed_now = posed(net, &poses, o.camera) && posed(net, &poses, o.marker);
         let errors = posed_now.then(|| corner_errors(net, o, &poses)).flatten();
         let chi2 = posed_now.then(|| {
             errors
@@ -394,6 +473,14 @@ pub fn solve(
     })
 }
 
+/// Two LM runs reached the same minimum if every pose agrees to this (rad, m): converged runs
+/// agree to ~1e-9; distinct mirror minima differ by degrees.
+const SAME_MINIMUM_TOLERANCE: f64 = 1e-6;
+
+fn posed(net: &Network, poses: &[Option<Isometry3<f64>>], i: usize) -> bool {
+    poses[net.root_of(i)].is_some()
+}
+
 /// The working-frame origin: the centroid of the cameras and markers whose groups have a pose
 /// (world frame poses, `T_world_root` per node index); zero if there are none.
 pub(crate) fn centroid(net: &Network, group_pose: &[Option<Isometry3<f64>>]) -> Vector3<f64> {
@@ -427,13 +514,31 @@ fn corner_errors(
     Some(out)
 }
 
+/// Σ of the 8 squared whitened residuals of one observation.
 fn chi2_of(
     net: &Network,
     o: &Resolved,
     poses: &[Option<Isometry3<f64>>],
     sigma: f64,
 ) -> Option<f64> {
-    corner_errors(net, o, poses).map(|e| e.iter().sum::<f64>() / (sigma * sigma))
+    let t_c = poses[net.root_of(o.camera)]? * net.t_root(o.camera);
+    let t_m = poses[net.root_of(o.marker)]? * net.t_root(o.marker);
+    let r = stacked_errors(o, &t_c, &t_m).ok()?;
+    Some((o.whiten(sigma) * r).norm_squared())
+}
+
+/// The four corner residuals of an observation stacked (u₀, v₀, u₁, v₁, …), px.
+fn stacked_errors(
+    o: &Resolved,
+    t_c: &Isometry3<f64>,
+    t_m: &Isometry3<f64>,
+) -> Result<SVector<f64, 8>, CameraError> {
+    let mut r = SVector::<f64, 8>::zeros();
+    for (k, (p, z)) in o.points.iter().zip(&o.pixels).enumerate() {
+        r.fixed_rows_mut::<2>(2 * k)
+            .copy_from(&corner_error(o.model, t_c, t_m, p, z)?);
+    }
+    Ok(r)
 }
 
 /// Drops the poses of groups no longer connected to the world by an inlier observation or a
@@ -596,19 +701,29 @@ impl<'a> Problem<'a> {
         let mut g = DVector::zeros(n);
         let mut cost = 0.0;
         let mut rounding = 0.0;
-        let inv_sigma = 1.0 / self.sigma;
         for o in &self.observations {
             let t_c = self.node_pose(poses, o.camera);
             let t_m = self.node_pose(poses, o.marker);
             let (vm, vc) = (self.var(o.marker), self.var(o.camera));
-            for (p, z) in o.points.iter().zip(&o.pixels) {
+            // Whitened as a whole: a measured corner covariance correlates the four corners.
+            let whiten = o.whiten(self.sigma);
+            let mut r8 = SVector::<f64, 8>::zeros();
+            let mut j8 = SMatrix::<f64, 8, 6>::zeros();
+            for (k, (p, z)) in o.points.iter().zip(&o.pixels).enumerate() {
                 let (r, j) = corner_residual(o.model, &t_c, &t_m, p, z)?;
-                let r = r * inv_sigma;
-                let j = j * inv_sigma;
+                r8.fixed_rows_mut::<2>(2 * k).copy_from(&r);
+                j8.fixed_rows_mut::<2>(2 * k).copy_from(&j);
+                rounding += r.norm() * (1.0 + z.coords.norm());
+            }
+            rounding *= whiten.abs().max();
+            let (rw, jw) = (whiten * r8, whiten * j8);
+            // The robust loss acts on each corner's pair of whitened residuals.
+            for k in 0..4 {
+                let r = rw.fixed_rows::<2>(2 * k);
+                let j = jw.fixed_rows::<2>(2 * k);
                 let s2 = r.norm_squared();
                 let w = loss.weight(s2);
                 cost += loss.rho(s2);
-                rounding += r.norm() * (1.0 + z.coords.norm()) * inv_sigma;
                 if vm != vc {
                     let jt = j.transpose() * w;
                     accumulate(&mut h, &mut g, vm, vc, &(jt * j), &(jt * r));
@@ -649,13 +764,12 @@ impl<'a> Problem<'a> {
     /// The cost alone, or None if a corner falls behind its camera.
     fn cost(&self, poses: &[Option<Isometry3<f64>>], loss: &Loss) -> Option<f64> {
         let mut cost = 0.0;
-        let s2_scale = 1.0 / (self.sigma * self.sigma);
         for o in &self.observations {
             let t_c = self.node_pose(poses, o.camera);
             let t_m = self.node_pose(poses, o.marker);
-            for (p, z) in o.points.iter().zip(&o.pixels) {
-                let r = corner_error(o.model, &t_c, &t_m, p, z).ok()?;
-                cost += loss.rho(r.norm_squared() * s2_scale);
+            let rw = o.whiten(self.sigma) * stacked_errors(o, &t_c, &t_m).ok()?;
+            for k in 0..4 {
+                cost += loss.rho(rw.fixed_rows::<2>(2 * k).norm_squared());
             }
         }
         for &k in &self.constraints {
@@ -743,13 +857,13 @@ fn accumulate(
 
 /// Levenberg–Marquardt with Nielsen's damping, as [`crate::refine_pose`] does for one pose:
 /// `(H + λ·diag(H)) δ = −g`, λ adapted by the gain ratio; a trial step that raises the cost or
-/// puts a corner behind its camera is rejected. Returns (iterations, converged).
+/// puts a corner behind its camera is rejected. Returns (iterations, converged, final cost).
 fn levenberg_marquardt(
     problem: &Problem,
     poses: &mut Vec<Option<Isometry3<f64>>>,
     loss: &Loss,
     lm: &LmSettings,
-) -> Result<(usize, bool), CameraError> {
+) -> Result<(usize, bool, f64), CameraError> {
     let mut lin = problem.linearise(poses, loss)?;
     let mut lambda = lm.initial_damping;
     let mut nu = 2.0;
@@ -757,10 +871,10 @@ fn levenberg_marquardt(
     let n = problem.dim();
     loop {
         if problem.converged(&lin, poses, lm) {
-            return Ok((iterations, true));
+            return Ok((iterations, true, lin.cost));
         }
         if iterations == lm.max_iterations || lambda > MAX_DAMPING {
-            return Ok((iterations, false));
+            return Ok((iterations, false, lin.cost));
         }
         iterations += 1;
         // A floor on the scaling keeps the damped matrix definite if a column of J vanishes.
@@ -788,6 +902,153 @@ fn levenberg_marquardt(
             None => {
                 lambda *= nu;
                 nu *= 2.0;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::observation::TagObservation;
+    use crate::testing::camera;
+    use digsight_vision::{MarkerBoard, TagFamily};
+    use nalgebra::UnitQuaternion;
+
+    /// A cab with two cameras, a surveyed benchmark (a variable with a prior) and a stick
+    /// marker, each camera seeing both markers; corners from poses a little off the ones the
+    /// problem is linearised at, so every residual is non-zero.
+    fn problem_inputs() -> (Network, Frame, Vec<Option<Isometry3<f64>>>) {
+        let mut net = Network::new();
+        let cab = net.add_body("cab").unwrap();
+        let c1 = net.add_camera("c1", camera()).unwrap();
+        let c2 = net.add_camera("c2", camera()).unwrap();
+        let look_north = UnitQuaternion::from_euler_angles(-std::f64::consts::FRAC_PI_2, 0.0, 0.0);
+        net.add_constraint(
+            cab,
+            c1,
+            Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.0), look_north),
+            None,
+        )
+        .unwrap();
+        net.add_constraint(
+            cab,
+            c2,
+            Isometry3::from_parts(Translation3::new(0.4, 0.0, 0.1), look_north),
+            None,
+        )
+        .unwrap();
+        let bm = net
+            .add_marker(
+                "bm",
+                MarkerBoard::grid(TagFamily::Tag36h11, 2, 2, 0.3, 0.05, 0),
+            )
+            .unwrap();
+        let stick = net
+            .add_marker("stick", MarkerBoard::single(TagFamily::Tag36h11, 10, 0.4))
+            .unwrap();
+        // Markers face south (their z axis north, into the board; y down).
+        let facing_south =
+            UnitQuaternion::from_euler_angles(-std::f64::consts::FRAC_PI_2, 0.0, 0.0);
+        let t_w_bm = Isometry3::from_parts(Translation3::new(-0.8, 6.0, 1.0), facing_south);
+        let survey = Matrix6::from_diagonal(&Vector6::new(1e-5, 2e-5, 1e-5, 1e-4, 1e-4, 4e-4));
+        net.add_constraint(net.world(), bm, t_w_bm, Some(survey))
+            .unwrap();
+        let t_w_cab = Isometry3::translation(0.1, -0.2, 2.5);
+        let t_w_stick = Isometry3::from_parts(
+            Translation3::new(0.7, 7.0, 1.3),
+            facing_south * UnitQuaternion::from_euler_angles(0.2, -0.3, 0.1),
+        );
+        let truth = [(cab, t_w_cab), (bm, t_w_bm), (stick, t_w_stick)];
+        let pose_of = |n: NodeId| {
+            let i = n.index();
+            let root = net.root_of(i);
+            let t_root = truth.iter().find(|(m, _)| m.index() == root).unwrap().1;
+            t_root * net.t_root(i)
+        };
+        let mut frame = Frame::new();
+        for c in [c1, c2] {
+            for m in [bm, stick] {
+                let board = net.marker(m).unwrap().clone();
+                for tag in board.tags() {
+                    let t_c_m = pose_of(c).inverse() * pose_of(m);
+                    let corners = board.tag_corners(&tag).map(|p| {
+                        camera().project(&(t_c_m * p)).unwrap() + nalgebra::Vector2::new(0.3, -0.2)
+                    });
+                    frame
+                        .push(
+                            &net,
+                            TagObservation {
+                                camera: c,
+                                marker: m,
+                                tag_id: tag.id,
+                                corners,
+                                covariance: None,
+                            },
+                        )
+                        .unwrap();
+                }
+            }
+        }
+        // Linearise away from the truth.
+        let mut poses = vec![None; net.node_count()];
+        poses[0] = Some(Isometry3::identity());
+        poses[cab.index()] =
+            Some(exp_se3(&Vector6::new(0.01, -0.02, 0.005, 0.03, 0.02, -0.01)) * t_w_cab);
+        poses[bm.index()] =
+            Some(exp_se3(&Vector6::new(-0.004, 0.003, 0.01, 0.01, 0.0, 0.02)) * t_w_bm);
+        poses[stick.index()] =
+            Some(exp_se3(&Vector6::new(0.02, 0.01, -0.01, -0.02, 0.05, 0.0)) * t_w_stick);
+        (net, frame, poses)
+    }
+
+    #[test]
+    fn the_assembled_gradient_is_half_the_gradient_of_the_cost() {
+        let (net, frame, poses) = problem_inputs();
+        let obs = resolve(&net, &frame).unwrap();
+        let status = vec![ObservationStatus::Inlier; obs.len()];
+        let problem = Problem::new(&net, &obs, &status, &poses, 0.2);
+        assert_eq!(
+            problem.dim(),
+            18,
+            "cab, benchmark and stick are the variables"
+        );
+        for loss in [
+            Loss::Squared,
+            Loss::Huber { k: 3.0 },
+            Loss::Cauchy { k: 3.0 },
+        ] {
+            let lin = problem.linearise(&poses, &loss).unwrap();
+            let h = 1e-7;
+            let mut worst: f64 = 0.0;
+            for k in 0..problem.dim() {
+                let mut d = DVector::zeros(problem.dim());
+                d[k] = h;
+                let plus = problem.cost(&problem.retract(&poses, &d), &loss).unwrap();
+                let minus = problem.cost(&problem.retract(&poses, &-d), &loss).unwrap();
+                let numeric = (plus - minus) / (4.0 * h);
+                worst = worst.max((numeric - lin.g[k]).abs() / (1.0 + lin.g[k].abs()));
+            }
+            assert!(worst < 1e-4, "{loss:?}: relative gradient error {worst:e}");
+            // For least squares H is JᵀJ: check it against differences of the gradient.
+            if loss == Loss::Squared {
+                for k in [0, 4, 8, 15] {
+                    let mut d = DVector::zeros(problem.dim());
+                    d[k] = 1e-6;
+                    let gp = problem
+                        .linearise(&problem.retract(&poses, &d), &loss)
+                        .unwrap()
+                        .g;
+                    let gm = problem
+                        .linearise(&problem.retract(&poses, &-d), &loss)
+                        .unwrap()
+                        .g;
+                    let column = (gp - gm) / 2e-6;
+                    // Gauss–Newton drops the second-order terms Σ r ∂²r, small at small r but
+                    // not zero here: compare loosely.
+                    let err = (column - lin.h.column(k)).norm() / lin.h.column(k).norm();
+                    assert!(err < 0.05, "H column {k}: {err}");
+                }
             }
         }
     }

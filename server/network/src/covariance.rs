@@ -10,8 +10,10 @@
 //!
 //! Working frame. Project coordinates can be 10⁵–10⁶ m from their origin (UTM). A rotation
 //! perturbation about so distant an origin is numerically almost a translation, which makes the
-//! normal matrix ill-conditioned (κ ~ (10⁵ m / 10 m)² here) and a world-frame point covariance a
-//! difference of huge, nearly equal terms. So the estimator works in a frame translated to the
+//! normal matrix ill-conditioned (κ grows as (distance to origin / network size)²) and a
+//! world-frame point covariance a difference of huge, nearly equal terms: the prototype placed at
+//! (500 km, 5200 km) had a numerically singular information matrix without the working frame,
+//! and agrees with the local one to 1e-11 with it (test `project_coordinates_far_from_the_origin`). So the estimator works in a frame translated to the
 //! centroid of the network's cameras and markers, and points are propagated there;
 //! [`Estimate::covariance`] converts a group's block to the world frame with the adjoint of that
 //! translation, which is exact but, far from the origin, strongly correlated between rotation and
@@ -187,8 +189,9 @@ pub(crate) fn invert_information(h: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     let s = d.map(|v| 1.0 / v.sqrt());
     let scaled = DMatrix::from_fn(n, n, |i, j| h[(i, j)] * s[i] * s[j]);
     let inverse = scaled.cholesky()?.inverse();
-    // Written so that a NaN norm also counts as singular.
-    if !(inverse.norm() * RCOND_TOLERANCE < 1.0) {
+    // A NaN norm counts as singular too.
+    let scaled_norm = inverse.norm() * RCOND_TOLERANCE;
+    if scaled_norm.is_nan() || scaled_norm >= 1.0 {
         return None;
     }
     let mut p = DMatrix::from_fn(n, n, |i, j| inverse[(i, j)] * s[i] * s[j]);

@@ -16,7 +16,7 @@
 //!   residual (and acts as a prior: a surveyed marker with a covariance becomes a variable whose
 //!   prior is its survey).
 //!
-//! The constraint residual (see [`constraint_residual`]) is the left error of the predicted
+//! The constraint residual (`constraint_residual`) is the left error of the predicted
 //! relative pose with respect to the measured one, `r = log(T_a_b(X) · T_a_b,measured⁻¹)` with
 //! `T_a_b(X) = T_world_a⁻¹ · T_world_b`: the same convention as the covariance, so `rᵀ P⁻¹ r` is
 //! the constraint's χ².
@@ -515,7 +515,7 @@ mod tests {
     use super::*;
     use crate::se3::{exp_se3, retract_left};
     use digsight_vision::TagFamily;
-    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+    use nalgebra::{Translation3, UnitQuaternion};
 
     fn camera() -> CameraModel {
         CameraModel::pinhole(1280, 960, 1731.0, 1731.0, 639.5, 479.5)
@@ -717,6 +717,5 @@ mod tests {
             Some(Matrix6::identity() * 1e-4),
         )
         .unwrap();
-        let _ = Vector3::<f64>::zeros();
     }
 }

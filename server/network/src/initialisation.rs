@@ -9,7 +9,7 @@
 //! From the world's group, every reachable group gets its pose along the *best-conditioned*
 //! path: Dijkstra with an edge cost equal to the predicted variance of the edge's far node
 //! position in its near node's frame — for an observation, the trace (m²) of the covariance of
-//! the marker origin in the camera at σ_u, `tr(J P Jᵀ)`, J = [−[t]×, I], P the single-marker
+//! the marker origin in the camera at σ_u, `tr(J P Jᵀ)`, `J = [−[t]×, I]`, P the single-marker
 //! pose covariance; for a constraint the same quantity from its own covariance. Why this cost:
 //! it is what the single-marker solution already gives; along a chain of independent relative
 //! poses the position variances add, so a path's cost approximates its end's position variance;
@@ -18,13 +18,21 @@
 //! errors along the path, which the bundle adjustment then accounts for exactly.
 //!
 //! IPPE ambiguity: a marker seen small or face-on has two poses that fit its own corners almost
-//! equally well (see [`crate::marker_pose`]). For every *ambiguous* edge on the chosen tree, the
+//! equally well (see [`crate::marker_pose`]). For every *ambiguous* edge on the chosen tree (its
+//! own Δχ² between the two below [`AMBIGUITY_MARGIN`]), the
 //! alternative is tried, and the combination with the lowest total robust cost over all the
-//! frame's observations and constraints under the resulting initial poses is kept: a loop (a
-//! second camera seeing the marker, a second marker seen by the camera) makes the wrong mirror
-//! solution visible in the other observations. All 2ᵏ combinations are tried for k ≤
-//! [`crate::SolveSettings::max_exhaustive_ambiguities`] ambiguous tree edges, a greedy pass of
-//! single flips beyond.
+//! frame's observations and constraints is kept: a loop (a second camera seeing the marker, a
+//! second marker seen by the camera) makes the wrong mirror solution visible in the other
+//! observations. Each combination is scored by the cost *after* the bundle adjustment has
+//! refined it, not at its initial poses: under an initial pose a second camera's residuals are
+//! dominated by the depth error both mirror candidates share (several pixels at 8 m for a small
+//! tag), which swamps the rotation difference the loop is there to reveal — with that score the
+//! wrong candidate was kept in a test (a 0.15 m tag at 8 m, a second camera 37° aside) where the
+//! second camera plainly rules it out.
+//! All 2ᵏ combinations are tried for k ≤ [`crate::SolveSettings::max_exhaustive_ambiguities`]
+//! ambiguous tree edges, greedy single flips beyond. Each ambiguous edge keeps the cost margin
+//! to its other solution: without a loop it is small (the mirror fits almost as well) and the
+//! solve reports the ambiguity as unresolved.
 //!
 //! Groups not reachable from the world are left without an estimate (reported as unobserved by
 //! the solve, not an error).
@@ -39,10 +47,24 @@ use crate::observation::{Resolved, corner_error};
 use crate::robust::Loss;
 use crate::se3::point_jacobian_wrt_pose;
 
+/// Below this margin Δχ² (whitened Σρ of the other solution minus the chosen one's) the data
+/// do not tell an edge's two IPPE solutions apart, so the edge is a flip candidate, and if no
+/// loop raises the margin of the converged solves above it the solve reports the ambiguity as
+/// unresolved ([`crate::Solution::unresolved_ambiguities`]).
+///
+/// Why 16 (a 4σ-equivalent in one degree of freedom, likelihood ratio e⁻⁸): measured over 5000
+/// noisy views each (σ_u = 0.2 px) of prototype.md's single 0.46 m tags, the best solution was
+/// the mirror one in 21 views of the benchmark at 8 m (largest margin 7.1), 493 of the stick
+/// marker at 10 m (largest 11.5) and 1605 at 15 m (largest 7.2); the 2×2 board never. The
+/// single-marker ratio test ([`crate::DEFAULT_AMBIGUITY_THRESHOLD`]) missed one such flip at a
+/// ratio of 4.45: with one tag's 2 residual degrees of freedom, a ratio of fit is too variable,
+/// a difference of χ² is what the likelihood compares.
+pub const AMBIGUITY_MARGIN: f64 = 16.0;
+
 /// The cost of one corner behind its camera when judging a combination: that of a corner
 /// 1000 σ off, i.e. far worse than any real detection, but finite so that combinations can
 /// still be compared.
-const BEHIND_CAMERA_S: f64 = 1e3;
+pub(crate) const BEHIND_CAMERA_S: f64 = 1e3;
 
 /// Where an edge of the initialisation graph comes from.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,14 +89,24 @@ pub struct InitEdge {
     pub to: NodeId,
     /// Dijkstra cost: predicted position variance of the edge, m² (see the module docs).
     pub cost: f64,
-    /// The single-marker ambiguity ratio (∞ for constraints and unambiguous views).
+    /// The single-marker ambiguity ratio (RMS of the alternative / best; ∞ for constraints and
+    /// views with one minimum). For information: the candidacy uses `own_margin`.
     pub ambiguity_ratio: f64,
-    /// Whether the edge's two IPPE solutions were both candidates.
+    /// The edge's own Δχ² between its two solutions: `N (rms_alt² − rms_best²) / σ_u²` over
+    /// its N corners (∞ without an alternative).
+    pub own_margin: f64,
+    /// Whether both solutions were candidates: an alternative exists and `own_margin` is below
+    /// [`AMBIGUITY_MARGIN`].
     pub ambiguous: bool,
     /// Whether the edge is on the tree of best paths from the world.
     pub in_tree: bool,
     /// Whether the initial poses use the edge's alternative (second-best) solution.
     pub flipped: bool,
+    /// For an ambiguous tree edge: how much higher the converged robust cost (Σρ, whitened) is
+    /// with this edge's other solution — a log-likelihood ratio ×2 between the two mirror
+    /// explanations. ∞ if both converge to the same minimum (a loop pulls the wrong one back)
+    /// and for edges that are not ambiguous tree edges. See [`AMBIGUITY_MARGIN`].
+    pub flip_margin: f64,
     /// `T_from_to` for the best solution and, if any, the alternative.
     candidates: Vec<Isometry3<f64>>,
 }
@@ -102,6 +134,10 @@ pub struct Initialisation {
     pub(crate) group_pose: Vec<Option<Isometry3<f64>>>,
     edges: Vec<InitEdge>,
     failures: Vec<PairFailure>,
+    /// Group roots in the order Dijkstra reached them (the world's first) and the tree edge
+    /// that reached each.
+    order: Vec<usize>,
+    parent: Vec<Option<usize>>,
     combinations: usize,
     cost: f64,
 }
@@ -116,12 +152,13 @@ impl Initialisation {
         &self.failures
     }
 
-    /// How many combinations of ambiguous solutions were evaluated (1 if none was ambiguous).
+    /// How many combinations of ambiguous tree edges' solutions were scored (1 if none was
+    /// ambiguous).
     pub fn combinations_tried(&self) -> usize {
         self.combinations
     }
 
-    /// Total robust cost (whitened, Σ ρ) of the chosen initial poses.
+    /// Total robust cost (whitened, Σ ρ) at the initial poses of the all-best combination.
     pub fn cost(&self) -> f64 {
         self.cost
     }
@@ -187,6 +224,10 @@ pub(crate) fn initialise(
         if !cost.is_finite() {
             continue;
         }
+        let sigma2 = settings.sigma_u_px * settings.sigma_u_px;
+        let own_margin = pose.alternative.as_ref().map_or(f64::INFINITY, |alt| {
+            points.len() as f64 * (alt.rms_px.powi(2) - pose.best.rms_px.powi(2)) / sigma2
+        });
         edges.push(InitEdge {
             source: EdgeSource::Observation {
                 camera: net.id(*cam),
@@ -197,9 +238,11 @@ pub(crate) fn initialise(
             to: net.id(rm),
             cost,
             ambiguity_ratio: pose.ambiguity_ratio,
-            ambiguous: pose.ambiguous && candidates.len() == 2,
+            own_margin,
+            ambiguous: candidates.len() == 2 && own_margin < AMBIGUITY_MARGIN,
             in_tree: false,
             flipped: false,
+            flip_margin: f64::INFINITY,
             candidates,
         });
     }
@@ -217,9 +260,11 @@ pub(crate) fn initialise(
             to: net.id(rb),
             cost: (j * p * j.transpose()).trace(),
             ambiguity_ratio: f64::INFINITY,
+            own_margin: f64::INFINITY,
             ambiguous: false,
             in_tree: false,
             flipped: false,
+            flip_margin: f64::INFINITY,
             candidates: vec![net.t_root(ia) * c.t_a_b * net.t_root(ib).inverse()],
         });
     }
@@ -259,11 +304,35 @@ pub(crate) fn initialise(
         edges[*e].in_tree = true;
     }
 
-    let poses_for = |edges: &[InitEdge]| {
-        let mut poses: Vec<Option<Isometry3<f64>>> = vec![None; n];
+    let mut init = Initialisation {
+        group_pose: Vec::new(),
+        edges,
+        failures,
+        order,
+        parent,
+        combinations: 1,
+        cost: 0.0,
+    };
+    init.group_pose = init.tree_poses();
+    init.cost = total_cost(
+        net,
+        observations,
+        &init.group_pose,
+        settings.sigma_u_px,
+        &settings.loss,
+    );
+    init
+}
+
+impl Initialisation {
+    /// `T_world_root` along the tree with the edges' current choices.
+    fn tree_poses(&self) -> Vec<Option<Isometry3<f64>>> {
+        let mut poses: Vec<Option<Isometry3<f64>>> = vec![None; self.parent.len()];
         poses[0] = Some(Isometry3::identity());
-        for &g in &order[1..] {
-            let e = &edges[parent[g].expect("reached groups have a parent")];
+        for &g in &self.order[1..] {
+            let Some(e) = self.parent[g].map(|e| &self.edges[e]) else {
+                continue;
+            };
             let t = e.relative_pose();
             poses[g] = if e.to.index() == g {
                 poses[e.from.index()].map(|p| p * t)
@@ -272,64 +341,92 @@ pub(crate) fn initialise(
             };
         }
         poses
-    };
-    let cost_of = |poses: &[Option<Isometry3<f64>>]| {
-        total_cost(
-            net,
-            observations,
-            poses,
-            settings.sigma_u_px,
-            &settings.loss,
-        )
-    };
+    }
 
-    // Loop consistency for the ambiguous tree edges.
-    let ambiguous: Vec<usize> = (0..edges.len())
-        .filter(|&e| edges[e].in_tree && edges[e].ambiguous)
-        .collect();
-    let mut best_cost = cost_of(&poses_for(&edges));
-    let mut combinations = 1;
-    if ambiguous.len() <= settings.max_exhaustive_ambiguities {
-        let mut best_mask = 0usize;
-        for mask in 1..(1usize << ambiguous.len()) {
-            for (bit, &e) in ambiguous.iter().enumerate() {
-                edges[e].flipped = mask & (1 << bit) != 0;
+    /// Chooses among the ambiguous tree edges' solutions by loop consistency (module docs).
+    ///
+    /// `score` evaluates the initial poses of one combination — the solve refines them to
+    /// convergence and returns the robust cost there, because the cost at the *initial* poses
+    /// misjudges: a second camera's residuals under an initial pose are dominated by the depth
+    /// error both mirror candidates share (several pixels at 8 m for a small tag), which swamps
+    /// the rotation difference the loop is there to reveal. `same` tells whether two scored
+    /// combinations reached the same minimum. Returns the chosen combination's score and sets
+    /// each ambiguous edge's `flipped` and `flip_margin`.
+    pub(crate) fn resolve_ambiguities<S>(
+        &mut self,
+        max_exhaustive: usize,
+        mut score: impl FnMut(&[Option<Isometry3<f64>>]) -> S,
+        cost: impl Fn(&S) -> f64,
+        same: impl Fn(&S, &S) -> bool,
+    ) -> S {
+        let ambiguous: Vec<usize> = (0..self.edges.len())
+            .filter(|&e| self.edges[e].in_tree && self.edges[e].ambiguous)
+            .collect();
+        let k = ambiguous.len();
+        let mut evaluated: Vec<(Vec<bool>, S)> = Vec::new();
+        let mut eval = |this: &mut Self, choice: &[bool], evaluated: &mut Vec<(Vec<bool>, S)>| {
+            if evaluated.iter().any(|(c, _)| c == choice) {
+                return;
             }
-            let c = cost_of(&poses_for(&edges));
-            combinations += 1;
-            if c < best_cost {
-                best_cost = c;
-                best_mask = mask;
+            for (&e, &f) in ambiguous.iter().zip(choice) {
+                this.edges[e].flipped = f;
             }
-        }
-        for (bit, &e) in ambiguous.iter().enumerate() {
-            edges[e].flipped = best_mask & (1 << bit) != 0;
-        }
-    } else {
-        // Greedy: flip one edge at a time, keep a flip that lowers the cost, until none does.
-        let mut improved = true;
-        while improved {
-            improved = false;
-            for &e in &ambiguous {
-                edges[e].flipped = !edges[e].flipped;
-                let c = cost_of(&poses_for(&edges));
-                combinations += 1;
-                if c < best_cost {
-                    best_cost = c;
-                    improved = true;
-                } else {
-                    edges[e].flipped = !edges[e].flipped;
+            let s = score(&this.tree_poses());
+            evaluated.push((choice.to_vec(), s));
+        };
+        let cost_of = |evaluated: &[(Vec<bool>, S)], choice: &[bool]| {
+            evaluated
+                .iter()
+                .find(|(c, _)| c == choice)
+                .map_or(f64::INFINITY, |(_, s)| cost(s))
+        };
+        // Lower by more than rounding: two starts that reach the same minimum differ in cost by
+        // ~1e-12 relative, and the fewer-flips combination met first should then stay.
+        let lower = |a: f64, b: f64| a < b - 1e-9 * (1.0 + b.abs());
+        let mut best = vec![false; k];
+        eval(self, &best, &mut evaluated);
+        if k > 0 && k <= max_exhaustive {
+            for mask in 1..(1usize << k) {
+                let choice: Vec<bool> = (0..k).map(|b| mask & (1 << b) != 0).collect();
+                eval(self, &choice, &mut evaluated);
+                if lower(cost_of(&evaluated, &choice), cost_of(&evaluated, &best)) {
+                    best = choice;
+                }
+            }
+        } else if k > 0 {
+            // Greedy single flips until none lowers the cost; the last pass has then
+            // evaluated every single flip of the result, which the margins need.
+            let mut improved = true;
+            while improved {
+                improved = false;
+                for b in 0..k {
+                    let mut choice = best.clone();
+                    choice[b] = !choice[b];
+                    eval(self, &choice, &mut evaluated);
+                    if lower(cost_of(&evaluated, &choice), cost_of(&evaluated, &best)) {
+                        best = choice;
+                        improved = true;
+                    }
                 }
             }
         }
-    }
-    let group_pose = poses_for(&edges);
-    Initialisation {
-        group_pose,
-        edges,
-        failures,
-        combinations,
-        cost: best_cost,
+        self.combinations = evaluated.len();
+        let position = |evaluated: &[(Vec<bool>, S)], choice: &[bool]| {
+            evaluated.iter().position(|(c, _)| c == choice)
+        };
+        let chosen = position(&evaluated, &best).expect("evaluated");
+        for (b, &e) in ambiguous.iter().enumerate() {
+            let mut other = best.clone();
+            other[b] = !other[b];
+            self.edges[e].flip_margin = match position(&evaluated, &other) {
+                Some(o) if same(&evaluated[o].1, &evaluated[chosen].1) => f64::INFINITY,
+                Some(o) => cost(&evaluated[o].1) - cost(&evaluated[chosen].1),
+                None => f64::NAN,
+            };
+            self.edges[e].flipped = best[b];
+        }
+        self.group_pose = self.tree_poses();
+        evaluated.swap_remove(chosen).1
     }
 }
 

@@ -6,7 +6,7 @@
 //! | concept | module |
 //! | --- | --- |
 //! | SE(3): exp/log, adjoint, Jacobians, the pose and covariance conventions | [`se3`] |
-//! | plane homography; IPPE's two poses of a plane | [`homography`], [`ippe`] |
+//! | plane homography; IPPE's two poses of a plane | [`homography`], [`mod@ippe`] |
 //! | one marker's pose in one camera, with its covariance and ambiguity verdict | [`marker_pose`] |
 //! | the network: nodes, known-pose constraints, rigid groups | [`graph`] |
 //! | per-frame observations, built from detections | [`observation`] |
@@ -70,7 +70,7 @@ pub use chi_square::{chi_square_cdf, chi_square_quantile};
 pub use covariance::Estimate;
 pub use graph::{ConstraintId, Network, NetworkError, Node, NodeId, NodeKind};
 pub use homography::{Homography, HomographyError};
-pub use initialisation::{EdgeSource, InitEdge, Initialisation, PairFailure};
+pub use initialisation::{AMBIGUITY_MARGIN, EdgeSource, InitEdge, Initialisation, PairFailure};
 pub use ippe::{IppeError, IppeSolution, ippe, pose_from_homography};
 pub use marker_pose::{
     DEFAULT_AMBIGUITY_THRESHOLD, LmSettings, MarkerPose, MarkerPoseError, MarkerPoseSettings,

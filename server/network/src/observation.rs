@@ -12,7 +12,7 @@
 //! by σ_u in the estimator.
 
 use digsight_vision::{CameraError, CameraModel, Detection, MarkerBoard, TagFamily};
-use nalgebra::{Isometry3, Matrix2x6, Point2, Point3, Vector2};
+use nalgebra::{Isometry3, Matrix2x6, Point2, Point3, SMatrix, Vector2};
 
 use crate::graph::{Network, NetworkError, NodeId, NodeKind};
 use crate::se3::point_jacobian_wrt_pose;
@@ -25,6 +25,10 @@ pub struct TagObservation {
     pub tag_id: u32,
     /// Detected corners, px, in [`MarkerBoard::tag_corners`] order.
     pub corners: [Point2<f64>; 4],
+    /// Their covariance, px², ordered (u₀, v₀, u₁, v₁, …), when the detector measured it (the
+    /// edge-model refinement does, correlations between corners included); None: independent
+    /// corners with the solve's σ_u.
+    pub covariance: Option<SMatrix<f64, 8, 8>>,
 }
 
 /// A detection that matched no marker of the network (another site's tag, a false decode).
@@ -47,6 +51,11 @@ pub enum ObservationError {
     TagNotOnMarker { marker: String, id: u32 },
     #[error("camera {camera:?} saw tag {id} with a non-finite corner")]
     NonFiniteCorner { camera: String, id: u32 },
+    #[error(
+        "camera {camera:?} saw tag {id} with a corner covariance that is not a finite, symmetric, \
+         positive-definite 8×8 matrix"
+    )]
+    BadCovariance { camera: String, id: u32 },
     #[error("camera {camera:?} saw tag {id} of marker {marker:?} twice in one frame")]
     DuplicateObservation {
         camera: String,
@@ -101,6 +110,7 @@ impl Frame {
                         marker,
                         tag_id: d.id,
                         corners: d.corners,
+                        covariance: d.corner_covariance,
                     },
                 ),
                 None => {
@@ -137,6 +147,14 @@ impl Frame {
             .all(|c| c.x.is_finite() && c.y.is_finite())
         {
             return Err(ObservationError::NonFiniteCorner {
+                camera: net.node(obs.camera)?.name.clone(),
+                id: obs.tag_id,
+            });
+        }
+        if let Some(c) = &obs.covariance
+            && whitening_of(c).is_none()
+        {
+            return Err(ObservationError::BadCovariance {
                 camera: net.node(obs.camera)?.name.clone(),
                 id: obs.tag_id,
             });
@@ -208,6 +226,26 @@ pub(crate) struct Resolved<'a> {
     pub model: &'a CameraModel,
     pub points: [Point3<f64>; 4],
     pub pixels: [Point2<f64>; 4],
+    /// L⁻¹ for the corners' covariance L·Lᵀ, if the observation carries one.
+    pub whitening: Option<SMatrix<f64, 8, 8>>,
+}
+
+impl Resolved<'_> {
+    /// The matrix that turns the 8 stacked corner residuals into independent unit-variance ones.
+    pub fn whiten(&self, sigma_u: f64) -> SMatrix<f64, 8, 8> {
+        self.whitening
+            .unwrap_or_else(|| SMatrix::<f64, 8, 8>::identity() / sigma_u)
+    }
+}
+
+/// L⁻¹ of a covariance's Cholesky factor, or None if it is not a proper covariance.
+pub(crate) fn whitening_of(c: &SMatrix<f64, 8, 8>) -> Option<SMatrix<f64, 8, 8>> {
+    let symmetric = (c - c.transpose()).abs().max() <= 1e-9 * c.abs().max();
+    if !c.iter().all(|v| v.is_finite()) || !symmetric {
+        return None;
+    }
+    let l = c.cholesky()?.l();
+    l.solve_lower_triangular(&SMatrix::<f64, 8, 8>::identity())
 }
 
 /// Looks up every observation of a frame in the network (re-checking what [`Frame::push`]
@@ -235,6 +273,7 @@ pub(crate) fn resolve<'a>(
                 model,
                 points,
                 pixels: obs.corners,
+                whitening: obs.covariance.as_ref().and_then(whitening_of),
             })
         })
         .collect()
@@ -367,6 +406,7 @@ mod tests {
             decision_margin: 50.0,
             center: Point2::new(10.0, 10.0),
             corners: [Point2::new(1.0, 2.0); 4],
+            corner_covariance: None,
         }
     }
 
@@ -438,6 +478,7 @@ mod tests {
             marker: m,
             tag_id: 9,
             corners: [Point2::origin(); 4],
+            covariance: None,
         };
         assert_eq!(
             frame.push(&net, obs.clone()),
@@ -458,8 +499,8 @@ mod tests {
                 name: "bench".into()
             })
         );
-        let (other, other_cam, _) = network();
-        let _ = other;
+        // A camera of another network (with the same layout, so the index exists here too).
+        let (_other, other_cam, _) = network();
         assert!(matches!(
             frame.push(
                 &net,

@@ -241,6 +241,7 @@ pub fn predict(
                             model,
                             points,
                             pixels: [pixels[0], pixels[1], pixels[2], pixels[3]],
+                            whitening: None,
                         });
                     }
                 }
@@ -284,6 +285,7 @@ pub fn predict(
                         model,
                         points,
                         pixels,
+                        whitening: None,
                     });
                 }
             }

@@ -156,9 +156,11 @@ const SE3_SERIES_ANGLE: f64 = 1.0;
 
 /// Barfoot's Q(ω, v), the coupling block of the SE(3) left Jacobian (State Estimation for
 /// Robotics, eq. 7.86, with our (rotation, translation) ordering):
+///
 /// `Q = ½[v] + a([ω][v] + [v][ω] + [ω][v][ω]) + b([ω]²[v] + [v][ω]² − 3[ω][v][ω])
-///    + c([ω][v][ω]² + [ω]²[v][ω])` with a = (θ − sin θ)/θ³, b = (θ²/2 + cos θ − 1)/θ⁴,
-/// c = (2θ − 3 sin θ + θ cos θ)/(2θ⁵).
+/// + c([ω][v][ω]² + [ω]²[v][ω])`
+///
+/// with a = (θ − sin θ)/θ³, b = (θ²/2 + cos θ − 1)/θ⁴, c = (2θ − 3 sin θ + θ cos θ)/(2θ⁵).
 fn left_jacobian_q(w: &Vector3<f64>, v: &Vector3<f64>) -> Matrix3<f64> {
     let theta2 = w.norm_squared();
     let theta = theta2.sqrt();

@@ -70,6 +70,7 @@ pub fn detect(
                 decision_margin: 100.0,
                 center,
                 corners,
+                corner_covariance: None,
             }
         })
         .collect()

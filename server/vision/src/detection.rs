@@ -5,7 +5,7 @@
 
 use apriltag_sys as sys;
 use image::GrayImage;
-use nalgebra::Point2;
+use nalgebra::{Point2, SMatrix};
 use serde::{Deserialize, Serialize};
 
 use crate::family::{FamilyHandle, TagFamily};
@@ -121,6 +121,11 @@ pub struct Detection {
     /// bottom-left of the upright tag), our pixel convention.
     #[serde(with = "corner_arrays")]
     pub corners: [Point2<f64>; 4],
+    /// Covariance of the corners (px², ordered u₀, v₀, u₁, v₁, …) when a refinement measured it
+    /// ([`crate::refine_corners`]); None for the detector's own corners, whose noise only a
+    /// site-wide σ_u describes.
+    #[serde(skip)]
+    pub corner_covariance: Option<SMatrix<f64, 8, 8>>,
 }
 
 /// The AprilTag 3 detector. It owns the C detector and its families and frees them on drop.
@@ -236,6 +241,7 @@ impl Detector {
             decision_margin: d.decision_margin,
             center: ours(d.c),
             corners: [ours(d.p[0]), ours(d.p[1]), ours(d.p[2]), ours(d.p[3])],
+            corner_covariance: None,
         }
     }
 }

@@ -42,6 +42,11 @@ pub struct RefineSettings {
     /// make them less so). Measured, by the paper's fig. 11 method, in
     /// `server/vision/tests/corner_covariance.rs`.
     pub covariance_scale: f64,
+    /// Independent σ (px) added to every corner coordinate for what the edge model leaves: the
+    /// residual bias measured on rendered tags is 0.01–0.05 px (`tests/corner_refinement.rs`).
+    /// Without it, a far tag's fit claims some corner combinations to a hundredth of a pixel, and
+    /// a 0.05 px bias in them fails every consistency check the estimator makes.
+    pub bias_floor_px: f64,
 }
 
 impl Default for RefineSettings {
@@ -51,6 +56,7 @@ impl Default for RefineSettings {
             min_contrast: 8.0,
             max_shift_px: 3.0,
             covariance_scale: 1.0,
+            bias_floor_px: 0.01,
         }
     }
 }
@@ -209,7 +215,8 @@ pub fn refine_corners(
             .copy_from(&f.offset_covariance);
     }
     let covariance =
-        jacobian * lines_cov * jacobian.transpose() * settings.covariance_scale.powi(2);
+        jacobian * lines_cov * jacobian.transpose() * settings.covariance_scale.powi(2)
+            + SMatrix::<f64, 8, 8>::identity() * settings.bias_floor_px.powi(2);
     Ok(Refined {
         corners,
         covariance,

@@ -61,6 +61,9 @@ pub struct SceneOptions {
     /// Mount the stick marker on a "stick" body by an exact constraint instead of leaving it a
     /// node of its own.
     pub stick_body: bool,
+    /// Where the scene's local origin is in the world (project) frame: UTM-like coordinates
+    /// are 10⁵–10⁶ m from theirs.
+    pub origin: Vector3<f64>,
 }
 
 impl SceneOptions {
@@ -71,6 +74,7 @@ impl SceneOptions {
             benchmark_covariance: None,
             third_camera: false,
             stick_body: false,
+            origin: Vector3::zeros(),
         }
     }
 }
@@ -105,10 +109,12 @@ fn point(p: [f64; 3]) -> Point3<f64> {
 /// Cameras by look-at, markers facing their camera, as prototype.md builds them.
 pub fn prototype(options: SceneOptions) -> Scene {
     let mut net = Network::new();
-    let t_world_cab = Isometry3::from_parts(
-        Translation3::new(CAB[0], CAB[1], CAB[2]),
-        UnitQuaternion::identity(),
-    );
+    let shift = Translation3::from(options.origin);
+    let t_world_cab = shift
+        * Isometry3::from_parts(
+            Translation3::new(CAB[0], CAB[1], CAB[2]),
+            UnitQuaternion::identity(),
+        );
     let (bench_centre, board) = match options.layout {
         Layout::A => (
             point([-2.4, 7.6, 1.0]),
@@ -120,10 +126,11 @@ pub fn prototype(options: SceneOptions) -> Scene {
         ),
     };
     let stick_centre = Point3::new(0.5, options.distance, 1.0);
-    let t_world_bench = look_at(point(BENCH_EYE), bench_centre).expect("horizontal-ish view");
-    let t_world_stick_cam = look_at(point(STICK_EYE), stick_centre).expect("view");
-    let t_world_benchmark = facing(bench_centre, point(BENCH_EYE)).expect("facing");
-    let t_world_stick_marker = facing(stick_centre, point(STICK_EYE)).expect("facing");
+    let t_world_bench =
+        shift * look_at(point(BENCH_EYE), bench_centre).expect("horizontal-ish view");
+    let t_world_stick_cam = shift * look_at(point(STICK_EYE), stick_centre).expect("view");
+    let t_world_benchmark = shift * facing(bench_centre, point(BENCH_EYE)).expect("facing");
+    let t_world_stick_marker = shift * facing(stick_centre, point(STICK_EYE)).expect("facing");
 
     let cab = net.add_body("cab").unwrap();
     let bench = net.add_camera("bench", paper_camera()).unwrap();
@@ -144,7 +151,7 @@ pub fn prototype(options: SceneOptions) -> Scene {
     ];
     let mut pairs = Vec::new();
     let third = options.third_camera.then(|| {
-        let t = look_at(point(THIRD_EYE), stick_centre).expect("view");
+        let t = shift * look_at(point(THIRD_EYE), stick_centre).expect("view");
         let id = net.add_camera("third", paper_camera()).unwrap();
         net.add_constraint(cab, id, t_world_cab.inverse() * t, None)
             .unwrap();
@@ -173,7 +180,7 @@ pub fn prototype(options: SceneOptions) -> Scene {
             Translation3::new(0.2, -0.1, 0.7),
             UnitQuaternion::from_euler_angles(0.3, -0.2, 0.9),
         );
-        let id = net.add_body("stick").unwrap();
+        let id = net.add_body("excavator stick").unwrap();
         net.add_constraint(id, stick_marker, t_stick_marker, None)
             .unwrap();
         world_pose.push((id, t_world_stick_marker * t_stick_marker.inverse()));
@@ -236,6 +243,7 @@ impl Scene {
                     assert!(model.contains(&u), "corner outside the image: {u}");
                     u + noise.vector2() * sigma
                 }),
+                corner_covariance: None,
             })
             .collect()
     }

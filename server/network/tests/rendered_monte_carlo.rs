@@ -1,0 +1,395 @@
+//! Monte Carlo on rendered and really detected frames of the reference scenes
+//! (shared/scenes/prototype.md, layouts A and B, stick marker at 5, 10 and 15 m): the observed
+//! errors of the stick marker's world position must match the covariance the estimator reports.
+//!
+//! - Frames are rendered with `RenderSettings::outdoor` (defocus, sensor noise, JPEG, clutter),
+//!   detected by AprilTag 3 and refined by the edge model: the full pipeline, no ground truth
+//!   handed to anything.
+//! - Each refined tag carries the covariance of its corners that the edge fits measured
+//!   (correlations included); the estimator whitens each observation with it. Tags the refinement
+//!   refuses (cut by the image border) keep AprilTag's corners at a site σ_u of 0.3 px.
+//! - σ_u is also measured as the paper's fig. 11 does — repeated renders of the static scene, the
+//!   spread of each corner about its own mean, pooled over both cameras — and the same frames are
+//!   solved a second time with the paper's model, independent corners at that σ_u, for
+//!   comparison. Nothing is tuned to make the band.
+//! - A machine never stands still to the tenth of a pixel: every frame displaces the cab and the
+//!   stick by a few millimetres to centimetres, so each frame meets the pixel grid at new sub-pixel
+//!   phases, as frames of a working excavator do. The truth moves with it.
+
+use digsight_network::{Frame, Network, NodeId, SolveSettings, chi_square_quantile, solve};
+use digsight_vision::render::placement::{facing, look_at};
+use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
+use digsight_vision::{
+    CameraModel, Detection, Detector, DetectorSettings, MarkerBoard, RefineError, RefineSettings,
+    TagFamily, refine_corners,
+};
+use nalgebra::{Isometry3, Matrix3, Point3, SMatrix, Translation3, UnitQuaternion, Vector3};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+
+const FRAMES: usize = 200;
+const DISTANCES: [f64; 3] = [15.0, 5.0, 10.0];
+/// Corner σ for tags the refinement refuses: AprilTag's own noise and bias.
+const UNREFINED_SIGMA_PX: f64 = 0.3;
+const SIGMA_RENDERS: u64 = 24;
+
+#[derive(Clone, Copy, Debug)]
+enum Layout {
+    A,
+    B,
+}
+
+fn camera_model() -> CameraModel {
+    CameraModel::pinhole(1280, 960, 1731.0, 1731.0, 639.5, 479.5)
+}
+
+const CAB: Point3<f64> = Point3::new(0.0, 0.0, 2.5);
+const STICK_CAMERA_OFFSET: Vector3<f64> = Vector3::new(0.3, 0.0, 0.0);
+
+impl Layout {
+    fn benchmark(self) -> (MarkerBoard, Point3<f64>) {
+        match self {
+            Layout::A => (
+                MarkerBoard::single(TagFamily::Tag36h11, 0, 0.46),
+                Point3::new(-2.4, 7.6, 1.0),
+            ),
+            Layout::B => (
+                MarkerBoard::grid(TagFamily::Tag36h11, 2, 2, 0.46, 0.10, 0),
+                Point3::new(-1.5, 4.75, 1.0),
+            ),
+        }
+    }
+}
+
+/// The reference scene at a distance: the network (what the estimator knows) and the truth.
+struct Reference {
+    net: Network,
+    cameras: [NodeId; 2],
+    dipper: NodeId,
+    /// T_world_cab and T_world_dipper (= the stick marker) of the reference pose.
+    cab: Isometry3<f64>,
+    dipper_pose: Isometry3<f64>,
+    benchmark: PlacedMarker,
+    stick_board: MarkerBoard,
+    /// Camera poses in the cab frame.
+    t_cab_camera: [Isometry3<f64>; 2],
+}
+
+impl Reference {
+    fn new(layout: Layout, distance: f64) -> Self {
+        let (board, centre) = layout.benchmark();
+        let stick_centre = Point3::new(0.5, distance, 1.0);
+        let stick_eye = CAB + STICK_CAMERA_OFFSET;
+        // Cameras look at their marker's centre (prototype.md's fixed-distance cases).
+        let cab = Isometry3::from_parts(Translation3::from(CAB.coords), UnitQuaternion::identity());
+        let t_world_bench = look_at(CAB, centre).unwrap();
+        let t_world_stick = look_at(stick_eye, stick_centre).unwrap();
+        let t_cab_camera = [cab.inverse() * t_world_bench, cab.inverse() * t_world_stick];
+        let benchmark = PlacedMarker {
+            board: board.clone(),
+            pose: facing(centre, CAB).unwrap(),
+        };
+        let dipper_pose = facing(stick_centre, stick_eye).unwrap();
+        let stick_board = MarkerBoard::single(TagFamily::Tag36h11, 10, 0.46);
+
+        let mut net = Network::new();
+        let cab_node = net.add_body("cab").unwrap();
+        let dipper = net.add_body("dipper").unwrap();
+        let bench = net.add_camera("bench", camera_model()).unwrap();
+        let stick = net.add_camera("stick", camera_model()).unwrap();
+        net.add_constraint(cab_node, bench, t_cab_camera[0], None)
+            .unwrap();
+        net.add_constraint(cab_node, stick, t_cab_camera[1], None)
+            .unwrap();
+        let bm = net.add_marker("benchmark", board).unwrap();
+        net.add_constraint(net.world(), bm, benchmark.pose, None)
+            .unwrap();
+        let sm = net.add_marker("stick-marker", stick_board.clone()).unwrap();
+        net.add_constraint(dipper, sm, Isometry3::identity(), None)
+            .unwrap();
+        Reference {
+            net,
+            cameras: [bench, stick],
+            dipper,
+            cab,
+            dipper_pose,
+            benchmark,
+            stick_board,
+            t_cab_camera,
+        }
+    }
+
+    /// Renders both cameras for the machine at (cab, dipper) and detects and refines their tags.
+    fn observe(
+        &self,
+        cab: &Isometry3<f64>,
+        dipper: &Isometry3<f64>,
+        seed: u64,
+        detector: &mut Detector,
+    ) -> [Vec<Detection>; 2] {
+        let scene = Scene {
+            markers: vec![
+                self.benchmark.clone(),
+                PlacedMarker {
+                    board: self.stick_board.clone(),
+                    pose: *dipper,
+                },
+            ],
+        };
+        let camera = camera_model();
+        [0, 1].map(|i| {
+            let pose = cab * self.t_cab_camera[i];
+            let settings = RenderSettings::outdoor(seed * 2 + i as u64);
+            let image = render(&camera, &pose, &scene, &settings).unwrap().image;
+            let mut found = detector.detect(&image).unwrap();
+            // A tag whose edges cannot be fitted (cut by the image border, washed out) is not
+            // trusted at all; one the model does not cover (too small) keeps AprilTag's corners.
+            found.retain_mut(|d| {
+                match refine_corners(&image, &camera, d, &RefineSettings::default()) {
+                    Ok(refined) => {
+                        d.corners = refined.corners;
+                        d.corner_covariance = Some(refined.covariance);
+                        true
+                    }
+                    Err(RefineError::Edge { .. }) => false,
+                    Err(_) => {
+                        d.corner_covariance =
+                            Some(SMatrix::identity() * UNREFINED_SIGMA_PX.powi(2));
+                        true
+                    }
+                }
+            });
+            found
+        })
+    }
+
+    /// σ_u by fig. 11's method: the static reference scene rendered again and again.
+    fn measure_sigma_u(&self) -> f64 {
+        let runs: Vec<[Vec<Detection>; 2]> = (0..SIGMA_RENDERS)
+            .into_par_iter()
+            .map_init(detector, |det, seed| {
+                self.observe(&self.cab, &self.dipper_pose, 10_000 + seed, det)
+            })
+            .collect();
+        let (mut ss, mut dof) = (0.0, 0.0);
+        for cam in 0..2 {
+            let mut ids: Vec<u32> = runs[0][cam].iter().map(|d| d.id).collect();
+            ids.sort();
+            for id in ids {
+                let seen: Vec<&Detection> = runs
+                    .iter()
+                    .filter_map(|r| r[cam].iter().find(|d| d.id == id))
+                    .collect();
+                if seen.iter().any(|d| {
+                    d.corner_covariance
+                        .is_some_and(|c| c[(0, 0)] == UNREFINED_SIGMA_PX.powi(2))
+                }) {
+                    continue;
+                }
+                assert_eq!(seen.len(), runs.len(), "tag {id} lost in a static scene");
+                for k in 0..4 {
+                    let mean: nalgebra::Vector2<f64> = seen
+                        .iter()
+                        .map(|d| d.corners[k].coords)
+                        .sum::<nalgebra::Vector2<f64>>()
+                        / seen.len() as f64;
+                    ss += seen
+                        .iter()
+                        .map(|d| (d.corners[k].coords - mean).norm_squared())
+                        .sum::<f64>();
+                    dof += 2.0 * (seen.len() as f64 - 1.0);
+                }
+            }
+        }
+        (ss / dof).sqrt()
+    }
+}
+
+fn detector() -> Detector {
+    Detector::new(DetectorSettings {
+        // Above the outdoor renders' flat-area noise range: same corners, a third of the time.
+        min_white_black_diff: 40,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+/// A few millimetres to centimetres and a few hundredths of a degree: a working machine.
+fn displaced(pose: &Isometry3<f64>, rng: &mut StdRng, metres: f64, radians: f64) -> Isometry3<f64> {
+    let mut u = || rng.random_range(-1.0..1.0);
+    let dt = Vector3::new(u(), u(), u()) * metres;
+    let dr = Vector3::new(u(), u(), u()) * radians;
+    Isometry3::from_parts(
+        Translation3::from(pose.translation.vector + dt),
+        UnitQuaternion::from_scaled_axis(dr) * pose.rotation,
+    )
+}
+
+/// A frame's error of the stick marker's world position and its reported covariance.
+type Sample = (Vector3<f64>, Matrix3<f64>);
+
+/// NEES statistics of the stick marker's world position over a run.
+struct Consistency {
+    mean_nees: f64,
+    predicted_z: f64,
+    observed_z: f64,
+    p95_abs_z: f64,
+}
+
+impl Consistency {
+    fn of(results: &[Sample]) -> Self {
+        let n = results.len() as f64;
+        let nees: f64 = results
+            .iter()
+            .map(|(e, c)| (e.transpose() * c.try_inverse().unwrap() * e)[0])
+            .sum();
+        let mut abs_z: Vec<f64> = results.iter().map(|(e, _)| e.z.abs()).collect();
+        abs_z.sort_by(f64::total_cmp);
+        let mean_z = results.iter().map(|(e, _)| e.z).sum::<f64>() / n;
+        Consistency {
+            mean_nees: nees / n,
+            predicted_z: (results.iter().map(|(_, c)| c[(2, 2)]).sum::<f64>() / n).sqrt(),
+            observed_z: (results
+                .iter()
+                .map(|(e, _)| (e.z - mean_z).powi(2))
+                .sum::<f64>()
+                / (n - 1.0))
+                .sqrt(),
+            p95_abs_z: abs_z[(0.95 * n) as usize],
+        }
+    }
+}
+
+struct Outcome {
+    sigma_u: f64,
+    band: (f64, f64),
+    /// With each refined tag's measured corner covariance.
+    refined: Consistency,
+    /// The paper's model: independent corners at the measured σ_u.
+    paper: Consistency,
+    rejected: usize,
+    unrefined: usize,
+    /// Frames in which the stick was left unobserved (its observations rejected).
+    lost: usize,
+    lost_paper: usize,
+}
+
+fn run(layout: Layout, distance: f64) -> Outcome {
+    let reference = Reference::new(layout, distance);
+    let sigma_u = reference.measure_sigma_u();
+    let settings = SolveSettings {
+        sigma_u_px: sigma_u,
+        ..SolveSettings::default()
+    };
+    let results: Vec<(Option<Sample>, Option<Sample>, usize, usize)> = (0..FRAMES as u64)
+        .into_par_iter()
+        .map_init(detector, |det, i| {
+            let mut rng = StdRng::seed_from_u64(i);
+            let cab = displaced(&reference.cab, &mut rng, 0.01, 0.0005);
+            let dipper = displaced(&reference.dipper_pose, &mut rng, 0.02, 0.002);
+            let seen = reference.observe(&cab, &dipper, i, det);
+            let unrefined = seen
+                .iter()
+                .flatten()
+                .filter(|d| {
+                    d.corner_covariance
+                        .is_some_and(|c| c[(0, 0)] == UNREFINED_SIGMA_PX.powi(2))
+                })
+                .count();
+            let estimate = |strip: bool| {
+                let mut frame = Frame::new();
+                for (c, detections) in seen.iter().enumerate() {
+                    let mut detections = detections.clone();
+                    if strip {
+                        detections
+                            .iter_mut()
+                            .for_each(|d| d.corner_covariance = None);
+                    }
+                    frame
+                        .add_detections(&reference.net, reference.cameras[c], &detections)
+                        .unwrap();
+                }
+                let solution = solve(&reference.net, &frame, &settings).expect("a solution");
+                let found = solution.point(reference.dipper, &Point3::origin());
+                (
+                    found.map(|(p, cov)| (p.coords - dipper.translation.vector, cov)),
+                    solution.rejected().len(),
+                )
+            };
+            let (refined, rejected) = estimate(false);
+            let (paper, _) = estimate(true);
+            (refined, paper, rejected, unrefined)
+        })
+        .collect();
+    let refined: Vec<_> = results.iter().filter_map(|r| r.0).collect();
+    let paper: Vec<_> = results.iter().filter_map(|r| r.1).collect();
+    Outcome {
+        sigma_u,
+        band: {
+            let n = refined.len() as f64;
+            (
+                chi_square_quantile(3.0 * n, 0.025) / n,
+                chi_square_quantile(3.0 * n, 0.975) / n,
+            )
+        },
+        refined: Consistency::of(&refined),
+        paper: Consistency::of(&paper),
+        rejected: results.iter().map(|r| r.2).sum(),
+        unrefined: results.iter().map(|r| r.3).sum(),
+        lost: results.len() - refined.len(),
+        lost_paper: results.len() - paper.len(),
+    }
+}
+
+#[test]
+fn observed_errors_match_the_reported_covariance() {
+    println!(
+        "rendered+detected+refined frames, {FRAMES} per row; σ_u measured from {SIGMA_RENDERS} static renders"
+    );
+    println!(
+        "layout  distance  σ_u(px) | 1σ z predicted  observed  |Δz| p95  mean NEES | paper's model: 1σ z predicted  NEES | 95% band        rejected unrefined lost (paper's)"
+    );
+    let mut failures = Vec::new();
+    for layout in [Layout::A, Layout::B] {
+        for distance in DISTANCES {
+            let o = run(layout, distance);
+            let (r, p) = (&o.refined, &o.paper);
+            println!(
+                "{layout:?}      {distance:5.1} m  {:6.3} | {:10.2} cm  {:6.2} cm  {:6.2} cm  {:9.3} | {:24.2} cm  {:6.3} | [{:.3}, {:.3}]  {:3} {:3} {:3} ({})",
+                o.sigma_u,
+                r.predicted_z * 100.0,
+                r.observed_z * 100.0,
+                r.p95_abs_z * 100.0,
+                r.mean_nees,
+                p.predicted_z * 100.0,
+                p.mean_nees,
+                o.band.0,
+                o.band.1,
+                o.rejected,
+                o.unrefined,
+                o.lost,
+                o.lost_paper
+            );
+            if o.lost > 0 {
+                failures.push(format!(
+                    "{layout:?} {distance} m: the stick was lost in {} frames",
+                    o.lost
+                ));
+            }
+            if !(o.band.0..=o.band.1).contains(&r.mean_nees) {
+                failures.push(format!(
+                    "{layout:?} {distance} m: mean NEES {:.3} outside [{:.3}, {:.3}]",
+                    r.mean_nees, o.band.0, o.band.1
+                ));
+            }
+            if matches!(layout, Layout::B) && distance == 10.0 && r.p95_abs_z >= 0.02 {
+                failures.push(format!(
+                    "layout B at 10 m: |Δz| p95 {:.2} cm",
+                    r.p95_abs_z * 100.0
+                ));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
