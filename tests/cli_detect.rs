@@ -1,23 +1,16 @@
 //! `digsight detect` as other tools use it: the real binary on rendered images and on bad input.
 
+mod common;
+
+use common::*;
+
 use std::path::Path;
-use std::process::{Command, Output};
+use std::process::Output;
 
 use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{CameraModel, MarkerBoard, TagFamily};
 use nalgebra::Point3;
-
-fn digsight(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_digsight"))
-        .args(args)
-        .output()
-        .expect("the binary starts")
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
 
 /// Two tags of different families 6 m ahead, as PNG; returns their true corners.
 fn write_scene(path: &Path) -> Vec<(TagFamily, u32, [[f64; 2]; 4])> {

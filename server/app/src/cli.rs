@@ -21,6 +21,48 @@ pub enum Command {
     /// Detect AprilTags in an image and print them as JSON (corners in pixels, (0, 0) at the
     /// centre of the top-left pixel).
     Detect(DetectArgs),
+    /// Run the estimator offline over a frame folder: one JSON line per frame with each body's
+    /// and point's world position and 3×3 covariance.
+    Estimate(EstimateArgs),
+    /// Predict, without images, the covariance a camera-marker layout can give (paper 3.3.2):
+    /// for a site configuration's planned poses, or one of the built-in studies.
+    Predict(PredictArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct PredictArgs {
+    /// Site configuration whose bodies have `planned` poses.
+    #[arg(long, conflicts_with = "study")]
+    pub config: Option<PathBuf>,
+    /// A built-in study instead of a site: the paper's single-camera study, or the prototype's
+    /// two-camera layouts A and B with their variants.
+    #[arg(long, value_enum)]
+    pub study: Option<Study>,
+    /// Corner noise σ_u, pixels (default: the site's estimator.sigma_u_px, or 0.2).
+    #[arg(long, allow_negative_numbers = true)]
+    pub sigma_u: Option<f64>,
+    /// Also write the tables as CSV and the plots as SVG into this folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Study {
+    SingleCamera,
+    Prototype,
+}
+
+#[derive(Debug, Args)]
+pub struct EstimateArgs {
+    /// Site configuration (TOML; see README.md, "Site configuration").
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Frame folder: DIR/<camera>/<frame number>.png and optionally DIR/sensors.jsonl.
+    #[arg(long)]
+    pub frames: PathBuf,
+    /// Write the JSON lines here (atomically, when complete) instead of to standard output.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

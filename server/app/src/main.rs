@@ -2,6 +2,11 @@
 
 mod cli;
 mod commands;
+mod estimation;
+mod frames;
+mod layout;
+mod site;
+mod studies;
 
 use std::process::ExitCode;
 
@@ -11,6 +16,8 @@ fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     let result = match cli.command {
         Some(cli::Command::Detect(args)) => commands::detect::run(&args),
+        Some(cli::Command::Estimate(args)) => commands::estimate::run(&args),
+        Some(cli::Command::Predict(args)) => commands::predict::run(&args),
         None => commands::serve_default(),
     };
     match result {

@@ -1,4 +1,6 @@
 pub mod detect;
+pub mod estimate;
+pub mod predict;
 
 /// `digsight` with no arguments: DESIGN.md's contract is to serve the simulated excavator on
 /// http://127.0.0.1:8080. The server does not exist yet, and saying so beats pretending.

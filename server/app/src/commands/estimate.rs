@@ -1,0 +1,66 @@
+//! `digsight estimate --config SITE --frames DIR [--out FILE]`: the estimator offline, one JSON
+//! line per frame (DESIGN.md's contract).
+
+use std::io::Write;
+
+use anyhow::Context;
+use digsight_vision::image_io::load_gray;
+
+use crate::cli::EstimateArgs;
+use crate::estimation::Estimator;
+use crate::frames::{AtomicFile, FrameFolder, read_sensors};
+use crate::site::SiteConfig;
+
+pub fn run(args: &EstimateArgs) -> anyhow::Result<()> {
+    let site = SiteConfig::load(&args.config)?;
+    let mut estimator = Estimator::new(site)?;
+    let cameras: Vec<String> = estimator
+        .layout
+        .cameras
+        .iter()
+        .map(|(n, _)| n.clone())
+        .collect();
+    let folder = FrameFolder::scan(&args.frames, &cameras)?;
+    let strokes = read_sensors(&args.frames)?;
+    let mut out = match &args.out {
+        Some(path) => Output::File(AtomicFile::create(path)?),
+        None => Output::Stdout(std::io::stdout().lock()),
+    };
+    for (&number, paths) in &folder.frames {
+        // Cameras' images decode in parallel; they are independent files.
+        let images = std::thread::scope(|s| {
+            let handles: Vec<_> = paths
+                .iter()
+                .map(|p| s.spawn(move || p.as_deref().map(load_gray).transpose()))
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("image loading does not panic"))
+                .collect::<Result<Vec<_>, _>>()
+        })?;
+        let mut result = estimator
+            .estimate(number, &images)
+            .with_context(|| format!("frame {number}"))?;
+        result.bucket_stroke_m = strokes.get(&number).copied();
+        let line = serde_json::to_string(&result)?;
+        writeln!(out.writer(), "{line}")?;
+    }
+    if let Output::File(f) = out {
+        f.commit()?;
+    }
+    Ok(())
+}
+
+enum Output<'a> {
+    File(AtomicFile),
+    Stdout(std::io::StdoutLock<'a>),
+}
+
+impl Output<'_> {
+    fn writer(&mut self) -> &mut dyn Write {
+        match self {
+            Output::File(f) => &mut f.file,
+            Output::Stdout(s) => s,
+        }
+    }
+}

@@ -1,0 +1,224 @@
+//! One frame through the estimator: each camera's image → AprilTag detection → edge refinement →
+//! the network's bundle adjustment → positions and covariances of the bodies and points. The
+//! offline `estimate` command and (later) the live server share it.
+
+use digsight_network::{Frame, Loss, NodeId, SolveSettings, solve};
+use digsight_vision::{Detection, Detector, RefineError, refine_corners};
+use image::GrayImage;
+use serde::Serialize;
+
+use crate::layout::Layout;
+use crate::site::SiteConfig;
+
+/// What the estimator says about one frame: DESIGN.md's offline contract.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameResult {
+    pub frame: u64,
+    /// "ok", or the reason there is no estimate.
+    pub status: String,
+    pub bodies: Vec<PositionReport>,
+    pub points: Vec<PositionReport>,
+    /// RMS reprojection error of the inlier corners, pixels.
+    pub rms_reprojection_px: Option<f64>,
+    pub observations: usize,
+    pub rejected: Vec<RejectedReport>,
+    /// Bodies no path from the world reached this frame.
+    pub unobserved: Vec<String>,
+    /// Tags seen that no marker of the site carries.
+    pub ignored_tags: Vec<String>,
+    /// Detections whose edge refinement failed (their AprilTag corners were used).
+    pub unrefined: Vec<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bucket_stroke_m: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PositionReport {
+    pub name: String,
+    /// World position, metres.
+    pub position: [f64; 3],
+    /// 3×3 world position covariance, m², rows.
+    pub covariance: [[f64; 3]; 3],
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RejectedReport {
+    pub camera: String,
+    pub marker: String,
+    pub tag_id: u32,
+    pub chi2: f64,
+}
+
+/// The per-camera detectors and the solver, set up once from the site configuration.
+pub struct Estimator {
+    pub layout: Layout,
+    detectors: Vec<Detector>,
+    site: SiteConfig,
+    solve: SolveSettings,
+}
+
+impl Estimator {
+    pub fn new(site: SiteConfig) -> anyhow::Result<Self> {
+        let layout = Layout::build(&site)?;
+        let detectors = layout
+            .cameras
+            .iter()
+            .map(|_| Detector::new(site.detector.clone()))
+            .collect::<Result<Vec<_>, _>>()?;
+        let e = &site.estimator;
+        let loss = match e.robust_loss.as_str() {
+            "cauchy" => Loss::Cauchy {
+                k: digsight_network::DEFAULT_HUBER_K,
+            },
+            _ => Loss::default(),
+        };
+        let solve = SolveSettings {
+            sigma_u_px: e.sigma_u_px,
+            gate_probability: e.gate_probability,
+            loss,
+            ..SolveSettings::default()
+        };
+        Ok(Estimator {
+            layout,
+            detectors,
+            site,
+            solve,
+        })
+    }
+
+    /// Detects and refines one camera's tags. A refined tag carries its measured corner
+    /// covariance; a tag whose edges cannot be fitted (cut by the image border, washed out) is
+    /// dropped, since AprilTag's corners there are guesses; a tag the edge model does not cover
+    /// (a family with data bits outside its border, a tiny tag) keeps AprilTag's corners at the
+    /// site's σ_u. Every one not refined is reported.
+    fn detect(
+        &mut self,
+        camera: usize,
+        image: &GrayImage,
+    ) -> anyhow::Result<(Vec<Detection>, Vec<String>)> {
+        let mut detections = self.detectors[camera].detect(image)?;
+        let mut unrefined = Vec::new();
+        if self.site.refine.enabled {
+            let (name, node) = &self.layout.cameras[camera];
+            let model = self
+                .layout
+                .network
+                .camera(*node)
+                .cloned()
+                .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
+            let settings = &self.site.refine.settings;
+            detections.retain_mut(|d| match refine_corners(image, &model, d, settings) {
+                Ok(r) => {
+                    d.corners = r.corners;
+                    d.corner_covariance = Some(r.covariance);
+                    true
+                }
+                Err(e @ RefineError::Edge { .. }) => {
+                    unrefined.push(format!("{name} {} {} dropped: {e}", d.family, d.id));
+                    false
+                }
+                Err(e) => {
+                    unrefined.push(format!("{name} {} {} unrefined: {e}", d.family, d.id));
+                    true
+                }
+            });
+        }
+        Ok((detections, unrefined))
+    }
+
+    /// Estimates one frame from the images of the cameras that have one (`None`: no image).
+    pub fn estimate(
+        &mut self,
+        frame: u64,
+        images: &[Option<GrayImage>],
+    ) -> anyhow::Result<FrameResult> {
+        let mut observations = Frame::new();
+        let mut unrefined = Vec::new();
+        for (i, image) in images.iter().enumerate() {
+            let Some(image) = image else { continue };
+            let (detections, failed) = self.detect(i, image)?;
+            unrefined.extend(failed);
+            observations.add_detections(
+                &self.layout.network,
+                self.layout.cameras[i].1,
+                &detections,
+            )?;
+        }
+        let net = &self.layout.network;
+        let name = |id: NodeId| net.node(id).map(|n| n.name.clone()).unwrap_or_default();
+        let mut result = FrameResult {
+            frame,
+            status: "ok".into(),
+            bodies: Vec::new(),
+            points: Vec::new(),
+            rms_reprojection_px: None,
+            observations: observations.observations().len(),
+            rejected: Vec::new(),
+            unobserved: Vec::new(),
+            ignored_tags: observations
+                .ignored()
+                .iter()
+                .map(|d| format!("{} {} {}", name(d.camera), d.family, d.id))
+                .collect(),
+            unrefined,
+            bucket_stroke_m: None,
+        };
+        if observations.is_empty() {
+            result.status = "no_markers_seen".into();
+            return Ok(result);
+        }
+        let solution = match solve(net, &observations, &self.solve) {
+            Ok(s) => s,
+            Err(e) => {
+                result.status = format!("solve_failed: {e}");
+                return Ok(result);
+            }
+        };
+        result.rms_reprojection_px = Some(solution.rms_px());
+        result.rejected = solution
+            .rejected()
+            .iter()
+            .map(|r| RejectedReport {
+                camera: name(r.camera),
+                marker: name(r.marker),
+                tag_id: r.tag_id,
+                chi2: r.chi2,
+            })
+            .collect();
+        result.unobserved = solution.unobserved().iter().map(|&n| name(n)).collect();
+        let origin = nalgebra::Point3::origin();
+        for (body, id) in &self.layout.bodies {
+            if let Some(report) = position_report(body, solution.point(*id, &origin)) {
+                result.bodies.push(report);
+            }
+        }
+        for p in &self.layout.points {
+            if let Some(report) = position_report(&p.name, solution.point(p.node, &p.position)) {
+                result.points.push(report);
+            }
+        }
+        let missing: Vec<&str> = self
+            .layout
+            .bodies
+            .iter()
+            .filter(|(b, _)| !result.bodies.iter().any(|r| &r.name == b))
+            .map(|(b, _)| b.as_str())
+            .collect();
+        if !missing.is_empty() {
+            result.status = format!("not_observed: {}", missing.join(", "));
+        }
+        Ok(result)
+    }
+}
+
+fn position_report(
+    name: &str,
+    point: Option<(nalgebra::Point3<f64>, nalgebra::Matrix3<f64>)>,
+) -> Option<PositionReport> {
+    let (p, c) = point?;
+    Some(PositionReport {
+        name: name.to_string(),
+        position: [p.x, p.y, p.z],
+        covariance: [0, 1, 2].map(|r| [c[(r, 0)], c[(r, 1)], c[(r, 2)]]),
+    })
+}

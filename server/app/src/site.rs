@@ -1,0 +1,452 @@
+//! The site configuration: cameras, markers, rigid bodies and points of interest, in TOML.
+//! The format is documented in README.md ("Site configuration"); `config/` holds examples.
+//!
+//! Every error names the file and the field (`cameras[1].pose`, `markers[0].ids`, ...) and says
+//! what was expected: a wrong site file is the commonest way to get a wrong number on the machine.
+
+use std::collections::{BTreeMap, HashSet};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use digsight_vision::render::placement::{facing, look_at, turned};
+use digsight_vision::{
+    CameraModel, DetectorSettings, Distortion, Intrinsics, MarkerBoard, RefineSettings, TagFamily,
+};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix6, Point3, Quaternion, Rotation3, Translation3, UnitQuaternion,
+    Vector3,
+};
+use serde::Deserialize;
+
+/// The frame every body, camera and marker is ultimately placed in.
+pub const WORLD: &str = "world";
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SiteConfig {
+    #[serde(default)]
+    pub estimator: EstimatorConfig,
+    #[serde(default)]
+    pub detector: DetectorSettings,
+    #[serde(default)]
+    pub refine: RefineConfig,
+    #[serde(default)]
+    pub bodies: Vec<BodyConfig>,
+    pub cameras: Vec<CameraConfig>,
+    pub markers: Vec<MarkerConfig>,
+    #[serde(default)]
+    pub points: Vec<PointConfig>,
+    /// Where the file was read from, for messages.
+    #[serde(skip)]
+    pub path: PathBuf,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorConfig {
+    /// Corner noise σ_u in pixels (paper fig. 11: 0.2 px).
+    pub sigma_u_px: f64,
+    /// "huber" or "cauchy".
+    pub robust_loss: String,
+    /// Observations whose χ² exceeds this quantile are rejected.
+    pub gate_probability: f64,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        EstimatorConfig {
+            sigma_u_px: 0.2,
+            robust_loss: "huber".into(),
+            gate_probability: 0.999,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefineConfig {
+    /// Fit each tag edge with the blurred-step model (vision::refine) after AprilTag.
+    pub enabled: bool,
+    #[serde(flatten)]
+    pub settings: RefineSettings,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        RefineConfig {
+            enabled: true,
+            settings: RefineSettings::default(),
+        }
+    }
+}
+
+/// A rigid body whose pose the estimator finds each frame (the cab, the stick, ...), or that is
+/// known: `pose` places it in its parent (exactly, or with `pose_sigma`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyConfig {
+    pub name: String,
+    /// Known placement; absent for a body the estimator solves for.
+    #[serde(default)]
+    pub pose: Option<PoseConfig>,
+    #[serde(default = "world")]
+    pub parent: String,
+    #[serde(default)]
+    pub pose_sigma: Option<PoseSigma>,
+    /// The pose the layout is planned for: used by `digsight predict`, never by the estimator.
+    #[serde(default)]
+    pub planned: Option<PoseConfig>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub name: String,
+    /// The body (or "world") the camera is fixed to.
+    #[serde(default = "world")]
+    pub body: String,
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    #[serde(default)]
+    pub distortion: Distortion,
+    /// T_body_camera.
+    pub pose: PoseConfig,
+    /// 1σ of the calibrated pose; absent = exact.
+    #[serde(default)]
+    pub pose_sigma: Option<PoseSigma>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarkerConfig {
+    pub name: String,
+    #[serde(default = "world")]
+    pub body: String,
+    pub family: TagFamily,
+    pub tag_size: f64,
+    #[serde(default = "one")]
+    pub rows: u32,
+    #[serde(default = "one")]
+    pub cols: u32,
+    #[serde(default)]
+    pub gap: f64,
+    pub ids: Vec<u32>,
+    /// T_body_marker.
+    pub pose: PoseConfig,
+    /// 1σ of the surveyed or calibrated pose; absent = exact.
+    #[serde(default)]
+    pub pose_sigma: Option<PoseSigma>,
+}
+
+/// A point fixed on a body whose world position the estimator reports (the bucket pin, ...).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointConfig {
+    pub name: String,
+    pub body: String,
+    pub position: [f64; 3],
+}
+
+/// A pose of a child frame in its parent. Give `translation` and exactly one way to orient it.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseConfig {
+    pub translation: [f64; 3],
+    /// Unit quaternion [w, x, y, z].
+    #[serde(default)]
+    pub quaternion: Option<[f64; 4]>,
+    /// Rotation matrix, rows; columns are the child's axes in the parent.
+    #[serde(default)]
+    pub matrix: Option<[[f64; 3]; 3]>,
+    /// A camera looking at this point of its parent's frame, its x axis level (z up).
+    #[serde(default)]
+    pub look_at: Option<[f64; 3]>,
+    /// An upright marker facing this point of its parent's frame (its z horizontal, into it).
+    #[serde(default)]
+    pub facing: Option<[f64; 3]>,
+    /// With `facing`: turned about its vertical axis and tilted back, degrees.
+    #[serde(default)]
+    pub yaw_deg: f64,
+    #[serde(default)]
+    pub pitch_deg: f64,
+}
+
+/// 1σ of a pose: rotation (radians, about the parent's axes, left perturbation) and translation
+/// (metres), taken as independent.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseSigma {
+    pub rotation_rad: [f64; 3],
+    pub translation_m: [f64; 3],
+}
+
+fn world() -> String {
+    WORLD.into()
+}
+
+fn one() -> u32 {
+    1
+}
+
+impl PoseSigma {
+    /// Diagonal 6×6 covariance, (rotation, translation).
+    pub fn covariance(&self) -> Matrix6<f64> {
+        let mut c = Matrix6::zeros();
+        for i in 0..3 {
+            c[(i, i)] = self.rotation_rad[i].powi(2);
+            c[(i + 3, i + 3)] = self.translation_m[i].powi(2);
+        }
+        c
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let all = self.rotation_rad.iter().chain(&self.translation_m);
+        if all.clone().any(|v| !v.is_finite() || *v <= 0.0) {
+            return Err(
+                "every σ must be a positive finite number (omit pose_sigma for an exact pose)"
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+}
+
+impl PoseConfig {
+    /// The isometry, or a message saying what is wrong with it.
+    pub fn isometry(&self) -> Result<Isometry3<f64>, String> {
+        let t = Vector3::from(self.translation);
+        if t.iter().any(|v| !v.is_finite()) {
+            return Err("translation must be three finite numbers".into());
+        }
+        let given = [
+            self.quaternion.is_some(),
+            self.matrix.is_some(),
+            self.look_at.is_some(),
+            self.facing.is_some(),
+        ];
+        if given.iter().filter(|g| **g).count() != 1 {
+            return Err("give exactly one of quaternion, matrix, look_at or facing".into());
+        }
+        if (self.yaw_deg != 0.0 || self.pitch_deg != 0.0) && self.facing.is_none() {
+            return Err("yaw_deg and pitch_deg go with facing".into());
+        }
+        let origin = Point3::from(t);
+        if let Some([w, x, y, z]) = self.quaternion {
+            let q = Quaternion::new(w, x, y, z);
+            let n = q.norm();
+            if !n.is_finite() || (n - 1.0).abs() > 1e-6 {
+                return Err(format!(
+                    "quaternion [w, x, y, z] must have unit norm, has {n}"
+                ));
+            }
+            return Ok(Isometry3::from_parts(
+                Translation3::from(t),
+                UnitQuaternion::from_quaternion(q),
+            ));
+        }
+        if let Some(rows) = self.matrix {
+            let m = Matrix3::from_row_slice(&rows.concat());
+            let orthogonality = (m.transpose() * m - Matrix3::identity()).abs().max();
+            if !m.iter().all(|v| v.is_finite()) || orthogonality > 1e-6 || m.determinant() < 0.0 {
+                return Err(
+                    "matrix must be a proper rotation (orthonormal, determinant +1)".into(),
+                );
+            }
+            let r = Rotation3::from_matrix_unchecked(m);
+            return Ok(Isometry3::from_parts(
+                Translation3::from(t),
+                UnitQuaternion::from_rotation_matrix(&r),
+            ));
+        }
+        if let Some(target) = self.look_at {
+            return look_at(origin, Point3::from(target)).ok_or_else(|| {
+                "look_at must not be the position itself or straight above or below it".into()
+            });
+        }
+        let target = self.facing.expect("one of the four was given");
+        let upright = facing(origin, Point3::from(target))
+            .ok_or_else(|| "facing must not be straight above or below the marker".to_string())?;
+        Ok(turned(
+            &upright,
+            self.yaw_deg.to_radians(),
+            self.pitch_deg.to_radians(),
+        ))
+    }
+}
+
+impl SiteConfig {
+    /// Reads, parses and checks a site file.
+    pub fn load(path: &Path) -> anyhow::Result<SiteConfig> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read site configuration {}", path.display()))?;
+        let mut config: SiteConfig = toml::from_str(&text)
+            .with_context(|| format!("{}: not a valid site configuration", path.display()))?;
+        config.path = path.to_owned();
+        config.validate()?;
+        Ok(config)
+    }
+
+    fn fail(&self, field: String, message: impl std::fmt::Display) -> anyhow::Error {
+        anyhow::anyhow!("{}: {field}: {message}", self.path.display())
+    }
+
+    fn validate(&self) -> anyhow::Result<()> {
+        let e = &self.estimator;
+        if !(e.sigma_u_px.is_finite() && e.sigma_u_px > 0.0) {
+            return Err(self.fail(
+                "estimator.sigma_u_px".into(),
+                "expected a positive number of pixels",
+            ));
+        }
+        if !matches!(e.robust_loss.as_str(), "huber" | "cauchy") {
+            return Err(self.fail(
+                "estimator.robust_loss".into(),
+                format!("{:?}: expected \"huber\" or \"cauchy\"", e.robust_loss),
+            ));
+        }
+        if !(e.gate_probability > 0.5 && e.gate_probability < 1.0) {
+            return Err(self.fail(
+                "estimator.gate_probability".into(),
+                "expected a probability between 0.5 and 1",
+            ));
+        }
+        self.detector
+            .validate()
+            .map_err(|err| self.fail("detector".into(), err))?;
+        if !(self.refine.settings.gamma.is_finite() && self.refine.settings.gamma > 0.0) {
+            return Err(self.fail("refine.gamma".into(), "expected a positive number"));
+        }
+
+        let mut names = HashSet::from([WORLD.to_string()]);
+        let mut unique = |field: String, name: &str| -> anyhow::Result<()> {
+            if name.is_empty() || !names.insert(name.to_string()) {
+                return Err(self.fail(field, format!("name {name:?} is empty or used twice (names are shared by bodies, cameras and markers; \"world\" is taken)")));
+            }
+            Ok(())
+        };
+        for (i, b) in self.bodies.iter().enumerate() {
+            unique(format!("bodies[{i}].name"), &b.name)?;
+        }
+        for (i, c) in self.cameras.iter().enumerate() {
+            unique(format!("cameras[{i}].name"), &c.name)?;
+        }
+        for (i, m) in self.markers.iter().enumerate() {
+            unique(format!("markers[{i}].name"), &m.name)?;
+        }
+        let bodies: Vec<&str> = std::iter::once(WORLD)
+            .chain(self.bodies.iter().map(|b| b.name.as_str()))
+            .collect();
+        let body_exists = |field: String, name: &str| -> anyhow::Result<()> {
+            if bodies.contains(&name) {
+                Ok(())
+            } else {
+                Err(self.fail(
+                    field,
+                    format!(
+                        "body {name:?} is not defined (bodies: {})",
+                        bodies.join(", ")
+                    ),
+                ))
+            }
+        };
+
+        for (i, b) in self.bodies.iter().enumerate() {
+            let at = |f: &str| format!("bodies[{i}] ({:?}).{f}", b.name);
+            body_exists(at("parent"), &b.parent)?;
+            if b.parent == b.name {
+                return Err(self.fail(at("parent"), "a body cannot be placed in itself"));
+            }
+            if let Some(p) = &b.pose {
+                p.isometry().map_err(|m| self.fail(at("pose"), m))?;
+            } else if b.pose_sigma.is_some() {
+                return Err(self.fail(at("pose_sigma"), "goes with a known pose"));
+            }
+            if let Some(p) = &b.planned {
+                p.isometry().map_err(|m| self.fail(at("planned"), m))?;
+            }
+            if let Some(s) = &b.pose_sigma {
+                s.validate().map_err(|m| self.fail(at("pose_sigma"), m))?;
+            }
+        }
+        for (i, c) in self.cameras.iter().enumerate() {
+            let at = |f: &str| format!("cameras[{i}] ({:?}).{f}", c.name);
+            body_exists(at("body"), &c.body)?;
+            self.camera_model(c)
+                .validate()
+                .map_err(|err| self.fail(at("intrinsics"), err))?;
+            c.pose.isometry().map_err(|m| self.fail(at("pose"), m))?;
+            if let Some(s) = &c.pose_sigma {
+                s.validate().map_err(|m| self.fail(at("pose_sigma"), m))?;
+            }
+        }
+        let mut tags: BTreeMap<(TagFamily, u32), &str> = BTreeMap::new();
+        for (i, m) in self.markers.iter().enumerate() {
+            let at = |f: &str| format!("markers[{i}] ({:?}).{f}", m.name);
+            body_exists(at("body"), &m.body)?;
+            if !self.detector.families.contains(&m.family) {
+                return Err(self.fail(
+                    at("family"),
+                    format!("{} is not among detector.families", m.family),
+                ));
+            }
+            self.board(m)
+                .validate()
+                .map_err(|err| self.fail(at("ids"), err))?;
+            for &id in &m.ids {
+                if let Some(other) = tags.insert((m.family, id), &m.name) {
+                    return Err(self.fail(at("ids"), format!("{} id {id} is also on marker {other:?}: every tag must belong to one marker", m.family)));
+                }
+            }
+            m.pose
+                .isometry()
+                .map_err(|msg| self.fail(at("pose"), msg))?;
+            if let Some(s) = &m.pose_sigma {
+                s.validate()
+                    .map_err(|msg| self.fail(at("pose_sigma"), msg))?;
+            }
+        }
+        for (i, p) in self.points.iter().enumerate() {
+            let at = |f: &str| format!("points[{i}] ({:?}).{f}", p.name);
+            body_exists(at("body"), &p.body)?;
+            if p.position.iter().any(|v| !v.is_finite()) {
+                return Err(self.fail(at("position"), "expected three finite numbers (metres)"));
+            }
+        }
+        if self.cameras.is_empty() {
+            bail!(
+                "{}: cameras: at least one camera is needed",
+                self.path.display()
+            );
+        }
+        Ok(())
+    }
+
+    pub fn camera_model(&self, c: &CameraConfig) -> CameraModel {
+        CameraModel {
+            width: c.width,
+            height: c.height,
+            intrinsics: Intrinsics {
+                fx: c.fx,
+                fy: c.fy,
+                cx: c.cx,
+                cy: c.cy,
+            },
+            distortion: c.distortion,
+        }
+    }
+
+    pub fn board(&self, m: &MarkerConfig) -> MarkerBoard {
+        MarkerBoard {
+            family: m.family,
+            tag_size: m.tag_size,
+            rows: m.rows,
+            cols: m.cols,
+            gap: m.gap,
+            ids: m.ids.clone(),
+        }
+    }
+}
