@@ -1,8 +1,9 @@
 //! AprilTag families: names, the C library's family objects, and the tags' real bitmaps.
 
+use std::collections::HashMap;
 use std::fmt;
 use std::str::FromStr;
-use std::sync::OnceLock;
+use std::sync::{Arc, Mutex, OnceLock};
 
 use apriltag_sys as sys;
 use serde::{Deserialize, Serialize};
@@ -83,6 +84,27 @@ impl TagFamily {
     /// tagStandard and tagCircle families) rather than a quiet zone outside it.
     pub fn reversed_border(self) -> bool {
         self.info().reversed_border
+    }
+
+    /// The tag's bitmap, made once per (family, id) and shared: the refinement needs it for every
+    /// tag of every frame, and making it allocates a C family object.
+    pub fn cached_bitmap(self, id: u32) -> Result<Arc<TagBitmap>, UnknownTag> {
+        static CACHE: OnceLock<Mutex<HashMap<(TagFamily, u32), Arc<TagBitmap>>>> = OnceLock::new();
+        let cache = CACHE.get_or_init(Default::default);
+        // A poisoned lock only means another thread panicked mid-insert of a finished value.
+        if let Some(b) = cache
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&(self, id))
+        {
+            return Ok(b.clone());
+        }
+        let bitmap = Arc::new(self.bitmap(id)?);
+        cache
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert((self, id), bitmap.clone());
+        Ok(bitmap)
     }
 
     /// The tag's bitmap from the C library's own code tables (`apriltag_to_image`).
@@ -257,8 +279,10 @@ mod tests {
         for i in 1..9 {
             assert!(!b.is_white(i, 1) && !b.is_white(i, 8) && !b.is_white(1, i));
         }
-        // Distinct ids have distinct payloads.
+        // Distinct ids have distinct payloads; the cache hands out the same bitmap.
         assert_ne!(b, TagFamily::Tag36h11.bitmap(1).unwrap());
+        assert_eq!(*TagFamily::Tag36h11.cached_bitmap(0).unwrap(), b);
+        assert!(TagFamily::Tag36h11.cached_bitmap(587).is_err());
         assert!(TagFamily::Tag36h11.bitmap(587).is_err());
     }
 }

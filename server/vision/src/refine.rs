@@ -133,7 +133,7 @@ pub fn refine_corners(
     }
     let centre = ideal.iter().map(|p| p.coords).sum::<Vector2<f64>>() / 4.0;
     let bitmap = family
-        .bitmap(detection.id)
+        .cached_bitmap(detection.id)
         .map_err(|_| RefineError::UnknownTag(detection.id))?;
     let cells = family.width_at_border() as usize;
     let lengths: Vec<f64> = (0..4)

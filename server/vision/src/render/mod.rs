@@ -256,7 +256,7 @@ struct BoardRaster {
     front_facing: bool,
     half_plate: (f64, f64),
     board: MarkerBoard,
-    bitmaps: Vec<TagBitmap>,
+    bitmaps: Vec<std::sync::Arc<TagBitmap>>,
     cell: f64,
     reflectance: (f64, f64),
     /// Pixel rows and columns the board can cover: [u0, u1) × [v0, v1).
@@ -287,7 +287,7 @@ impl BoardRaster {
         let bitmaps = board
             .ids
             .iter()
-            .map(|&id| board.family.bitmap(id))
+            .map(|&id| board.family.cached_bitmap(id))
             .collect::<Result<Vec<_>, _>>()?;
         let t_camera_marker = t_marker_camera.inverse();
         Ok(BoardRaster {
