@@ -89,7 +89,7 @@ impl TagFamily {
     /// The tag's bitmap, made once per (family, id) and shared: the refinement needs it for every
     /// tag of every frame, and making it allocates a C family object.
     pub fn cached_bitmap(self, id: u32) -> Result<Arc<TagBitmap>, UnknownTag> {
-        static CACHE: OnceLock<Mutex<HashMap<(TagFamily, u32), Arc<TagBitmap>>>> = OnceLock::new();
+        static CACHE: OnceLock<BitmapCache> = OnceLock::new();
         let cache = CACHE.get_or_init(Default::default);
         // A poisoned lock only means another thread panicked mid-insert of a finished value.
         if let Some(b) = cache
@@ -160,6 +160,8 @@ impl FromStr for TagFamily {
             .ok_or_else(|| UnknownFamily { given: s.into() })
     }
 }
+
+type BitmapCache = Mutex<HashMap<(TagFamily, u32), Arc<TagBitmap>>>;
 
 /// A tag's cells, row-major from the top-left as a camera in front of the tag sees it;
 /// `true` is white.
