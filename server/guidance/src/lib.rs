@@ -1,4 +1,13 @@
 //! Machine kinematics, design profiles, cut/fill and utility clearance.
 //!
-//! Empty on purpose: this crate is laid out so the workspace has its final shape, and gets its
-//! content with the guidance issue. Nothing here pretends to compute anything yet.
+//! So far only the bucket linkage is here (issue 4):
+//!
+//! - [`linkage`]: the bucket cylinder and four-bar linkage in the stick's plane, from cylinder
+//!   stroke to bucket angle (with its analytic derivative, so potentiometer noise can be
+//!   propagated) and to teeth positions in the stick frame; plus [`linkage::PotentiometerMap`],
+//!   a least-squares polynomial calibration from a potentiometer reading to bucket angle.
+//!
+//! Design profiles, cut/fill and utility clearance come with issue 5; nothing here pretends to
+//! compute them yet.
+
+pub mod linkage;
