@@ -27,6 +27,26 @@ pub enum Command {
     /// Predict, without images, the covariance a camera-marker layout can give (paper 3.3.2):
     /// for a site configuration's planned poses, or one of the built-in studies.
     Predict(PredictArgs),
+    /// Render a printable AprilTag grid board at true scale from a board layout (TOML): a PNG at
+    /// a given dpi (with its pixel density set) and/or an SVG in millimetres.
+    Board(BoardArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BoardArgs {
+    /// Board layout (TOML: family, rows, cols, tag_size, gap, first_id, margin, optional label;
+    /// see config/calibration-board.toml).
+    #[arg(long)]
+    pub layout: PathBuf,
+    /// Write the board as an 8-bit grey PNG here.
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Write the board as an SVG in millimetres here.
+    #[arg(long)]
+    pub svg: Option<PathBuf>,
+    /// PNG resolution, dots per inch (tag cells are rounded to whole pixels).
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u32).range(10..=4800))]
+    pub dpi: u32,
 }
 
 #[derive(Debug, Args)]

@@ -1,5 +1,6 @@
 //! The `digsight` binary: command line now; the live pipeline and server come with issue 6.
 
+mod board_layout;
 mod cli;
 mod commands;
 mod estimation;
@@ -18,6 +19,7 @@ fn main() -> ExitCode {
         Some(cli::Command::Detect(args)) => commands::detect::run(&args),
         Some(cli::Command::Estimate(args)) => commands::estimate::run(&args),
         Some(cli::Command::Predict(args)) => commands::predict::run(&args),
+        Some(cli::Command::Board(args)) => commands::board::run(&args),
         None => commands::serve_default(),
     };
     match result {

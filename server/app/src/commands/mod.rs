@@ -1,3 +1,4 @@
+pub mod board;
 pub mod detect;
 pub mod estimate;
 pub mod predict;
