@@ -47,6 +47,7 @@
 //! Network covariances are world-frame left perturbations of `T_world_node`.
 
 pub mod bundle_adjustment;
+pub mod calibration;
 pub mod chi_square;
 pub mod covariance;
 pub mod graph;
