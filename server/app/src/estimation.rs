@@ -3,7 +3,7 @@
 //! offline `estimate` command and (later) the live server share it.
 
 use digsight_network::{Frame, Loss, NodeId, SolveSettings, solve};
-use digsight_vision::{Detection, Detector, RefineError, refine_corners};
+use digsight_vision::{CameraModel, Detection, Detector, RefineSettings, refine_detections};
 use image::GrayImage;
 use serde::Serialize;
 
@@ -86,44 +86,39 @@ impl Estimator {
         })
     }
 
-    /// Detects and refines one camera's tags. A refined tag carries its measured corner
-    /// covariance; a tag whose edges cannot be fitted (cut by the image border, washed out) is
-    /// dropped, since AprilTag's corners there are guesses; a tag the edge model does not cover
-    /// (a family with data bits outside its border, a tiny tag) keeps AprilTag's corners at the
-    /// site's σ_u. Every one not refined is reported.
-    fn detect(
+    /// Detects and refines every camera's tags, each camera on its own thread (their detectors
+    /// are independent); `None` for a camera without an image.
+    #[allow(clippy::type_complexity)]
+    fn detect_all(
         &mut self,
-        camera: usize,
-        image: &GrayImage,
-    ) -> anyhow::Result<(Vec<Detection>, Vec<String>)> {
-        let mut detections = self.detectors[camera].detect(image)?;
-        let mut unrefined = Vec::new();
-        if self.site.refine.enabled {
-            let (name, node) = &self.layout.cameras[camera];
-            let model = self
-                .layout
-                .network
-                .camera(*node)
-                .cloned()
-                .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
-            let settings = &self.site.refine.settings;
-            detections.retain_mut(|d| match refine_corners(image, &model, d, settings) {
-                Ok(r) => {
-                    d.corners = r.corners;
-                    d.corner_covariance = Some(r.covariance);
-                    true
-                }
-                Err(e @ RefineError::Edge { .. }) => {
-                    unrefined.push(format!("{name} {} {} dropped: {e}", d.family, d.id));
-                    false
-                }
-                Err(e) => {
-                    unrefined.push(format!("{name} {} {} unrefined: {e}", d.family, d.id));
-                    true
-                }
-            });
-        }
-        Ok((detections, unrefined))
+        images: &[Option<GrayImage>],
+    ) -> anyhow::Result<Vec<Option<(Vec<Detection>, Vec<String>)>>> {
+        let refine = self
+            .site
+            .refine
+            .enabled
+            .then_some(&self.site.refine.settings);
+        let net = &self.layout.network;
+        std::thread::scope(|s| {
+            let jobs: Vec<_> = self
+                .detectors
+                .iter_mut()
+                .zip(&self.layout.cameras)
+                .zip(images)
+                .map(|((detector, (name, node)), image)| {
+                    let model = net.camera(*node).copied();
+                    s.spawn(move || -> anyhow::Result<_> {
+                        let Some(image) = image else { return Ok(None) };
+                        let model = model
+                            .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
+                        Ok(Some(detect_camera(detector, &model, name, image, refine)?))
+                    })
+                })
+                .collect();
+            jobs.into_iter()
+                .map(|j| j.join().expect("detection does not panic"))
+                .collect()
+        })
     }
 
     /// Estimates one frame from the images of the cameras that have one (`None`: no image).
@@ -132,11 +127,13 @@ impl Estimator {
         frame: u64,
         images: &[Option<GrayImage>],
     ) -> anyhow::Result<FrameResult> {
+        let seen = self.detect_all(images)?;
         let mut observations = Frame::new();
         let mut unrefined = Vec::new();
-        for (i, image) in images.iter().enumerate() {
-            let Some(image) = image else { continue };
-            let (detections, failed) = self.detect(i, image)?;
+        for (i, found) in seen.into_iter().enumerate() {
+            let Some((detections, failed)) = found else {
+                continue;
+            };
             unrefined.extend(failed);
             observations.add_detections(
                 &self.layout.network,
@@ -209,6 +206,29 @@ impl Estimator {
         }
         Ok(result)
     }
+}
+
+/// One camera's detections, refined (see `refine_detections` for what is kept), and a line for
+/// every tag not refined.
+fn detect_camera(
+    detector: &mut Detector,
+    model: &CameraModel,
+    name: &str,
+    image: &GrayImage,
+    refine: Option<&RefineSettings>,
+) -> anyhow::Result<(Vec<Detection>, Vec<String>)> {
+    let mut detections = detector.detect(image)?;
+    let Some(settings) = refine else {
+        return Ok((detections, Vec::new()));
+    };
+    let not_refined = refine_detections(image, model, &mut detections, settings)
+        .into_iter()
+        .map(|n| {
+            let fate = if n.dropped { "dropped" } else { "unrefined" };
+            format!("{name} {} {} {fate}: {}", n.family, n.id, n.error)
+        })
+        .collect();
+    Ok((detections, not_refined))
 }
 
 fn position_report(

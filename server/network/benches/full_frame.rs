@@ -8,8 +8,8 @@ use digsight_network::{Frame, Network, NodeId, SolveSettings, solve};
 use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{
-    CameraModel, Detection, Detector, DetectorSettings, MarkerBoard, RefineError, RefineSettings,
-    TagFamily, refine_corners,
+    CameraModel, Detection, Detector, DetectorSettings, MarkerBoard, RefineSettings, TagFamily,
+    refine_detections,
 };
 use image::GrayImage;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
@@ -80,17 +80,7 @@ fn prototype() -> Prototype {
 
 fn detect(detector: &mut Detector, image: &GrayImage, camera: &CameraModel) -> Vec<Detection> {
     let mut found = detector.detect(image).unwrap();
-    found.retain_mut(
-        |d| match refine_corners(image, camera, d, &RefineSettings::default()) {
-            Ok(r) => {
-                d.corners = r.corners;
-                d.corner_covariance = Some(r.covariance);
-                true
-            }
-            Err(RefineError::Edge { .. }) => false,
-            Err(_) => true,
-        },
-    );
+    refine_detections(image, camera, &mut found, &RefineSettings::default());
     found
 }
 

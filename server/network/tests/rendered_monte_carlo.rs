@@ -6,8 +6,8 @@
 //!   detected by AprilTag 3 and refined by the edge model: the full pipeline, no ground truth
 //!   handed to anything.
 //! - Each refined tag carries the covariance of its corners that the edge fits measured
-//!   (correlations included); the estimator whitens each observation with it. Tags the refinement
-//!   refuses (cut by the image border) keep AprilTag's corners at a site σ_u of 0.3 px.
+//!   (correlations included); the estimator whitens each observation with it. Tags whose edges
+//!   cannot be fitted (cut by the image border) are dropped, as the estimator drops them.
 //! - σ_u is also measured as the paper's fig. 11 does — repeated renders of the static scene, the
 //!   spread of each corner about its own mean, pooled over both cameras — and the same frames are
 //!   solved a second time with the paper's model, independent corners at that σ_u, for
@@ -20,18 +20,16 @@ use digsight_network::{Frame, Network, NodeId, SolveSettings, chi_square_quantil
 use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{
-    CameraModel, Detection, Detector, DetectorSettings, MarkerBoard, RefineError, RefineSettings,
-    TagFamily, refine_corners,
+    CameraModel, Detection, Detector, DetectorSettings, MarkerBoard, RefineSettings, TagFamily,
+    refine_detections,
 };
-use nalgebra::{Isometry3, Matrix3, Point3, SMatrix, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
 const FRAMES: usize = 200;
 const DISTANCES: [f64; 3] = [15.0, 5.0, 10.0];
-/// Corner σ for tags the refinement refuses: AprilTag's own noise and bias.
-const UNREFINED_SIGMA_PX: f64 = 0.3;
 const SIGMA_RENDERS: u64 = 24;
 
 #[derive(Clone, Copy, Debug)]
@@ -143,23 +141,11 @@ impl Reference {
             let settings = RenderSettings::outdoor(seed * 2 + i as u64);
             let image = render(&camera, &pose, &scene, &settings).unwrap().image;
             let mut found = detector.detect(&image).unwrap();
-            // A tag whose edges cannot be fitted (cut by the image border, washed out) is not
-            // trusted at all; one the model does not cover (too small) keeps AprilTag's corners.
-            found.retain_mut(|d| {
-                match refine_corners(&image, &camera, d, &RefineSettings::default()) {
-                    Ok(refined) => {
-                        d.corners = refined.corners;
-                        d.corner_covariance = Some(refined.covariance);
-                        true
-                    }
-                    Err(RefineError::Edge { .. }) => false,
-                    Err(_) => {
-                        d.corner_covariance =
-                            Some(SMatrix::identity() * UNREFINED_SIGMA_PX.powi(2));
-                        true
-                    }
-                }
-            });
+            let not_refined =
+                refine_detections(&image, &camera, &mut found, &RefineSettings::default());
+            // Kept unrefined, they would fall back to the solve's σ_u; none do in these scenes,
+            // and the σ_u measurement below must see refined corners only.
+            assert!(not_refined.iter().all(|n| n.dropped), "{not_refined:?}");
             found
         })
     }
@@ -181,13 +167,11 @@ impl Reference {
                     .iter()
                     .filter_map(|r| r[cam].iter().find(|d| d.id == id))
                     .collect();
-                if seen.iter().any(|d| {
-                    d.corner_covariance
-                        .is_some_and(|c| c[(0, 0)] == UNREFINED_SIGMA_PX.powi(2))
-                }) {
+                // A tag at the image border may be dropped in some renders: measure only tags
+                // refined in every one.
+                if seen.len() < runs.len() {
                     continue;
                 }
-                assert_eq!(seen.len(), runs.len(), "tag {id} lost in a static scene");
                 for k in 0..4 {
                     let mean: nalgebra::Vector2<f64> = seen
                         .iter()
@@ -269,7 +253,6 @@ struct Outcome {
     /// The paper's model: independent corners at the measured σ_u.
     paper: Consistency,
     rejected: usize,
-    unrefined: usize,
     /// Frames in which the stick was left unobserved (its observations rejected).
     lost: usize,
     lost_paper: usize,
@@ -282,21 +265,13 @@ fn run(layout: Layout, distance: f64) -> Outcome {
         sigma_u_px: sigma_u,
         ..SolveSettings::default()
     };
-    let results: Vec<(Option<Sample>, Option<Sample>, usize, usize)> = (0..FRAMES as u64)
+    let results: Vec<(Option<Sample>, Option<Sample>, usize)> = (0..FRAMES as u64)
         .into_par_iter()
         .map_init(detector, |det, i| {
             let mut rng = StdRng::seed_from_u64(i);
             let cab = displaced(&reference.cab, &mut rng, 0.01, 0.0005);
             let dipper = displaced(&reference.dipper_pose, &mut rng, 0.02, 0.002);
             let seen = reference.observe(&cab, &dipper, i, det);
-            let unrefined = seen
-                .iter()
-                .flatten()
-                .filter(|d| {
-                    d.corner_covariance
-                        .is_some_and(|c| c[(0, 0)] == UNREFINED_SIGMA_PX.powi(2))
-                })
-                .count();
             let estimate = |strip: bool| {
                 let mut frame = Frame::new();
                 for (c, detections) in seen.iter().enumerate() {
@@ -319,7 +294,7 @@ fn run(layout: Layout, distance: f64) -> Outcome {
             };
             let (refined, rejected) = estimate(false);
             let (paper, _) = estimate(true);
-            (refined, paper, rejected, unrefined)
+            (refined, paper, rejected)
         })
         .collect();
     let refined: Vec<_> = results.iter().filter_map(|r| r.0).collect();
@@ -336,7 +311,6 @@ fn run(layout: Layout, distance: f64) -> Outcome {
         refined: Consistency::of(&refined),
         paper: Consistency::of(&paper),
         rejected: results.iter().map(|r| r.2).sum(),
-        unrefined: results.iter().map(|r| r.3).sum(),
         lost: results.len() - refined.len(),
         lost_paper: results.len() - paper.len(),
     }
@@ -348,7 +322,7 @@ fn observed_errors_match_the_reported_covariance() {
         "rendered+detected+refined frames, {FRAMES} per row; σ_u measured from {SIGMA_RENDERS} static renders"
     );
     println!(
-        "layout  distance  σ_u(px) | 1σ z predicted  observed  |Δz| p95  mean NEES | paper's model: 1σ z predicted  NEES | 95% band        rejected unrefined lost (paper's)"
+        "layout  distance  σ_u(px) | 1σ z predicted  observed  |Δz| p95  mean NEES | paper's model: 1σ z predicted  NEES | 95% band        rejected lost (paper's)"
     );
     let mut failures = Vec::new();
     for layout in [Layout::A, Layout::B] {
@@ -356,7 +330,7 @@ fn observed_errors_match_the_reported_covariance() {
             let o = run(layout, distance);
             let (r, p) = (&o.refined, &o.paper);
             println!(
-                "{layout:?}      {distance:5.1} m  {:6.3} | {:10.2} cm  {:6.2} cm  {:6.2} cm  {:9.3} | {:24.2} cm  {:6.3} | [{:.3}, {:.3}]  {:3} {:3} {:3} ({})",
+                "{layout:?}      {distance:5.1} m  {:6.3} | {:10.2} cm  {:6.2} cm  {:6.2} cm  {:9.3} | {:24.2} cm  {:6.3} | [{:.3}, {:.3}]  {:3} {:3} ({})",
                 o.sigma_u,
                 r.predicted_z * 100.0,
                 r.observed_z * 100.0,
@@ -367,7 +341,6 @@ fn observed_errors_match_the_reported_covariance() {
                 o.band.0,
                 o.band.1,
                 o.rejected,
-                o.unrefined,
                 o.lost,
                 o.lost_paper
             );

@@ -13,4 +13,6 @@ pub use camera::{CameraError, CameraModel, Distortion, Intrinsics, Projection};
 pub use detection::{Detection, Detector, DetectorError, DetectorSettings};
 pub use family::{TagBitmap, TagFamily};
 pub use marker::{BoardTag, MarkerBoard, MarkerError};
-pub use refine::{RefineError, RefineSettings, Refined, refine_corners};
+pub use refine::{
+    NotRefined, RefineError, RefineSettings, Refined, refine_corners, refine_detections,
+};

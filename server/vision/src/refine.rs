@@ -101,6 +101,48 @@ pub struct Refined {
     pub edges: [EdgeFit; 4],
 }
 
+/// A detection [`refine_detections`] did not refine, and what became of it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NotRefined {
+    pub family: TagFamily,
+    pub id: u32,
+    /// True: left out, its edges could not be fitted. False: kept with the detector's corners.
+    pub dropped: bool,
+    pub error: RefineError,
+}
+
+/// Refines every detection of one image, the policy the estimator relies on: a refined tag gets
+/// its corners and their measured covariance; a tag whose edges cannot be fitted (cut by the
+/// image border, washed out, a fit that wandered off) is dropped, since AprilTag's corners there
+/// are guesses; a tag the edge model does not cover (data bits outside its border, a tiny tag)
+/// keeps AprilTag's corners and no covariance, for the site's σ_u. Returns those not refined.
+pub fn refine_detections(
+    image: &GrayImage,
+    camera: &CameraModel,
+    detections: &mut Vec<Detection>,
+    settings: &RefineSettings,
+) -> Vec<NotRefined> {
+    let mut not_refined = Vec::new();
+    detections.retain_mut(|d| match refine_corners(image, camera, d, settings) {
+        Ok(r) => {
+            d.corners = r.corners;
+            d.corner_covariance = Some(r.covariance);
+            true
+        }
+        Err(error) => {
+            let dropped = matches!(error, RefineError::Edge { .. });
+            not_refined.push(NotRefined {
+                family: d.family,
+                id: d.id,
+                dropped,
+                error,
+            });
+            !dropped
+        }
+    });
+    not_refined
+}
+
 /// Smallest cell (pixels) whose edges can be fitted: below it the step's white side runs into the
 /// next edge before the blur has settled.
 const MIN_CELL_PX: f64 = 2.5;

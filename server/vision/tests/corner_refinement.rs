@@ -124,3 +124,64 @@ fn families_without_a_quiet_zone_are_left_as_detected() {
         Err(RefineError::ReversedBorder(TagFamily::TagStandard41h12))
     );
 }
+
+#[test]
+fn refine_detections_drops_tags_cut_by_the_border_and_keeps_unmodelled_families() {
+    let mut detector = Detector::new(DetectorSettings {
+        families: vec![TagFamily::Tag36h11, TagFamily::TagStandard41h12],
+        ..Default::default()
+    })
+    .unwrap();
+    let camera = paper_camera();
+    let place = |board, x: f64| {
+        let mut s = board_ahead(board, 4.0, 0.0);
+        s.markers[0].pose.translation.vector.x += x;
+        s.markers.remove(0)
+    };
+    // A whole tag36h11 tag; a tag36h11 tag whose black square ends 3 px before the image's right
+    // edge, so AprilTag decodes it but its quiet zone runs off the image; a tagStandard41h12 tag.
+    let scene = digsight_vision::render::Scene {
+        markers: vec![
+            place(tag36h11(1, 0.3), -0.4),
+            place(
+                tag36h11(2, 0.3),
+                639.5 * 4.0 / 1731.0 - 3.0 * 4.0 / 1731.0 - 0.15,
+            ),
+            place(
+                digsight_vision::MarkerBoard::single(TagFamily::TagStandard41h12, 5, 0.3),
+                0.4,
+            ),
+        ],
+    };
+    let r = render_ahead(&scene, &RenderSettings::clean());
+    let mut found = detector.detect(&r.image).unwrap();
+    let ids: Vec<u32> = found.iter().map(|d| d.id).collect();
+    assert!(
+        ids.contains(&1) && ids.contains(&2) && ids.contains(&5),
+        "{ids:?}"
+    );
+    let not_refined = digsight_vision::refine_detections(
+        &r.image,
+        &camera,
+        &mut found,
+        &RefineSettings::default(),
+    );
+    let kept: Vec<(u32, bool)> = found
+        .iter()
+        .map(|d| (d.id, d.corner_covariance.is_some()))
+        .collect();
+    assert!(
+        kept.contains(&(1, true)),
+        "refined with its covariance: {kept:?}"
+    );
+    assert!(
+        kept.contains(&(5, false)),
+        "kept as detected, no covariance: {kept:?}"
+    );
+    assert!(
+        !kept.iter().any(|(id, _)| *id == 2),
+        "the cut tag is dropped: {kept:?}"
+    );
+    assert!(not_refined.iter().any(|n| n.id == 5 && !n.dropped));
+    assert!(not_refined.iter().any(|n| n.id == 2 && n.dropped));
+}
