@@ -30,6 +30,84 @@ pub enum Command {
     /// Render a printable AprilTag grid board at true scale from a board layout (TOML): a PNG at
     /// a given dpi (with its pixel density set) and/or an SVG in millimetres.
     Board(BoardArgs),
+    /// Calibrate cameras and the rig from images of boards and markers; each writes a
+    /// calibration file (JSON, see README.md "Calibration files").
+    Calibrate(CalibrateArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    #[command(subcommand)]
+    pub target: CalibrateTarget,
+}
+
+/// What to calibrate. One variant per calibration file kind.
+#[derive(Debug, Subcommand)]
+pub enum CalibrateTarget {
+    /// One camera's intrinsics (fx, fy, cx, cy and distortion, with their covariance) from
+    /// images of a printed tag board (`digsight board`): detection, Zhang + Levenberg–Marquardt,
+    /// then a second pass on edge-refined corners.
+    Intrinsics(CalibrateIntrinsicsArgs),
+    /// The poses of a cluster's cameras relative to a reference camera, with their covariance,
+    /// from static frames of the site's surveyed markers (and optionally their intrinsics).
+    Cluster(crate::commands::calibrate::cluster::ClusterArgs),
+    /// The bucket pin's frame relative to the stick marker, the teeth on the bucket and the
+    /// potentiometer's bucket-angle map, from total-station shots at several machine positions
+    /// and the frames taken there.
+    Stick(crate::commands::calibrate::stick::StickArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct CalibrateIntrinsicsArgs {
+    /// Board layout (TOML, as for `digsight board --layout`) of the board in the images.
+    #[arg(long)]
+    pub board: PathBuf,
+    /// Images of the board: folders (every PNG, JPEG or PGM/PPM in them), files, or patterns
+    /// with `*` and `?` in the file name (e.g. 'shots/left-*.png'). Repeat or list several.
+    #[arg(long, required = true, num_args = 1..)]
+    pub images: Vec<PathBuf>,
+    /// The camera's name, as the site configuration calls it.
+    #[arg(long)]
+    pub camera: String,
+    /// Write the intrinsics file (JSON) here, atomically, once the calibration succeeded.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Corner noise σ_u for the covariance, pixels (default: estimated from the residuals).
+    #[arg(long, allow_negative_numbers = true)]
+    pub sigma_u: Option<f64>,
+    /// Distortion terms to estimate; the others are held at zero.
+    #[arg(long, value_enum, default_value = "k1,k2")]
+    pub distortion: DistortionTerms,
+    /// Tag family of the printed board, when it differs from the layout's `family` (same
+    /// geometry, other codes).
+    #[arg(long, value_parser = parse_family)]
+    pub family: Option<TagFamily>,
+}
+
+/// Which of OpenCV's `k1, k2, p1, p2, k3` a calibration estimates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DistortionTerms {
+    #[value(name = "k1,k2")]
+    K1K2,
+    #[value(name = "k1,k2,k3")]
+    K1K2K3,
+    #[value(name = "k1,k2,p1,p2")]
+    K1K2P1P2,
+    /// k1, k2, p1, p2 and k3.
+    #[value(name = "all5")]
+    All5,
+}
+
+impl DistortionTerms {
+    /// `CalibrationSettings::free_distortion`: which of `[k1, k2, p1, p2, k3]` are free.
+    pub fn free(self) -> [bool; 5] {
+        match self {
+            DistortionTerms::K1K2 => [true, true, false, false, false],
+            DistortionTerms::K1K2K3 => [true, true, false, false, true],
+            DistortionTerms::K1K2P1P2 => [true, true, true, true, false],
+            DistortionTerms::All5 => [true; 5],
+        }
+    }
 }
 
 #[derive(Debug, Args)]

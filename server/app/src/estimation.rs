@@ -2,7 +2,7 @@
 //! the network's bundle adjustment → positions and covariances of the bodies and points. The
 //! offline `estimate` command and (later) the live server share it.
 
-use digsight_network::{Frame, Loss, NodeId, SolveSettings, solve};
+use digsight_network::{Frame, Loss, NodeId, Solution, SolveSettings, solve};
 use digsight_vision::{CameraModel, Detection, Detector, RefineSettings, refine_detections};
 use image::GrayImage;
 use serde::Serialize;
@@ -39,6 +39,10 @@ pub struct PositionReport {
     pub position: [f64; 3],
     /// 3×3 world position covariance, m², rows.
     pub covariance: [[f64; 3]; 3],
+    /// The calibration's part of `covariance` (the rest is the image noise's), when the
+    /// estimator includes it (`estimator.calibration_covariance`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calibration_covariance: Option<[[f64; 3]; 3]>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -76,6 +80,7 @@ impl Estimator {
             sigma_u_px: e.sigma_u_px,
             gate_probability: e.gate_probability,
             loss,
+            calibration_covariance: e.calibration_covariance,
             ..SolveSettings::default()
         };
         Ok(Estimator {
@@ -89,7 +94,7 @@ impl Estimator {
     /// Detects and refines every camera's tags, each camera on its own thread (their detectors
     /// are independent); `None` for a camera without an image.
     #[allow(clippy::type_complexity)]
-    fn detect_all(
+    pub(crate) fn detect_all(
         &mut self,
         images: &[Option<GrayImage>],
     ) -> anyhow::Result<Vec<Option<(Vec<Detection>, Vec<String>)>>> {
@@ -121,12 +126,9 @@ impl Estimator {
         })
     }
 
-    /// Estimates one frame from the images of the cameras that have one (`None`: no image).
-    pub fn estimate(
-        &mut self,
-        frame: u64,
-        images: &[Option<GrayImage>],
-    ) -> anyhow::Result<FrameResult> {
+    /// Detects and refines every camera's tags and gathers them into the network's frame; also
+    /// a line for every tag whose refinement failed.
+    fn observe(&mut self, images: &[Option<GrayImage>]) -> anyhow::Result<(Frame, Vec<String>)> {
         let seen = self.detect_all(images)?;
         let mut observations = Frame::new();
         let mut unrefined = Vec::new();
@@ -141,6 +143,33 @@ impl Estimator {
                 &detections,
             )?;
         }
+        Ok((observations, unrefined))
+    }
+
+    /// The network's solution for one frame, for callers that need more than the report (the
+    /// stick calibration needs the marker's pose covariance); None if no marker was seen.
+    pub fn solve_images(
+        &mut self,
+        images: &[Option<GrayImage>],
+    ) -> anyhow::Result<Option<Solution>> {
+        let (observations, _) = self.observe(images)?;
+        if observations.is_empty() {
+            return Ok(None);
+        }
+        Ok(Some(solve(
+            &self.layout.network,
+            &observations,
+            &self.solve,
+        )?))
+    }
+
+    /// Estimates one frame from the images of the cameras that have one (`None`: no image).
+    pub fn estimate(
+        &mut self,
+        frame: u64,
+        images: &[Option<GrayImage>],
+    ) -> anyhow::Result<FrameResult> {
+        let (observations, unrefined) = self.observe(images)?;
         let net = &self.layout.network;
         let name = |id: NodeId| net.node(id).map(|n| n.name.clone()).unwrap_or_default();
         let mut result = FrameResult {
@@ -185,12 +214,13 @@ impl Estimator {
         result.unobserved = solution.unobserved().iter().map(|&n| name(n)).collect();
         let origin = nalgebra::Point3::origin();
         for (body, id) in &self.layout.bodies {
-            if let Some(report) = position_report(body, solution.point(*id, &origin)) {
+            if let Some(report) = position_report(body, solution.estimate(), *id, &origin) {
                 result.bodies.push(report);
             }
         }
         for p in &self.layout.points {
-            if let Some(report) = position_report(&p.name, solution.point(p.node, &p.position)) {
+            if let Some(report) = position_report(&p.name, solution.estimate(), p.node, &p.position)
+            {
                 result.points.push(report);
             }
         }
@@ -233,12 +263,18 @@ fn detect_camera(
 
 fn position_report(
     name: &str,
-    point: Option<(nalgebra::Point3<f64>, nalgebra::Matrix3<f64>)>,
+    estimate: &digsight_network::Estimate,
+    node: NodeId,
+    point: &nalgebra::Point3<f64>,
 ) -> Option<PositionReport> {
-    let (p, c) = point?;
+    let parts = estimate.point_parts(node, point)?;
+    let rows = |c: &nalgebra::Matrix3<f64>| [0, 1, 2].map(|r| [c[(r, 0)], c[(r, 1)], c[(r, 2)]]);
+    let p = parts.position;
     Some(PositionReport {
         name: name.to_string(),
         position: [p.x, p.y, p.z],
-        covariance: [0, 1, 2].map(|r| [c[(r, 0)], c[(r, 1)], c[(r, 2)]]),
+        covariance: rows(&parts.covariance),
+        calibration_covariance: (estimate.calibration_parameters() > 0)
+            .then(|| rows(&parts.calibration)),
     })
 }

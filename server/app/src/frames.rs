@@ -8,9 +8,27 @@ use std::path::{Path, PathBuf};
 use std::io::Write;
 
 use anyhow::{Context, bail};
+use digsight_vision::image_io::load_gray;
+use image::GrayImage;
 use serde::Deserialize;
 
 pub const SENSORS_FILE: &str = "sensors.jsonl";
+
+/// One frame's images, camera by camera (None where a camera has no image), decoded in
+/// parallel: they are independent files.
+pub fn load_frame(paths: &[Option<PathBuf>]) -> anyhow::Result<Vec<Option<GrayImage>>> {
+    let images = std::thread::scope(|s| {
+        let handles: Vec<_> = paths
+            .iter()
+            .map(|p| s.spawn(move || p.as_deref().map(load_gray).transpose()))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("image loading does not panic"))
+            .collect::<Result<Vec<_>, _>>()
+    })?;
+    Ok(images)
+}
 
 /// Every frame number and, per camera (in the order given), its image file if it has one.
 pub struct FrameFolder {

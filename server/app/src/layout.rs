@@ -4,23 +4,23 @@ use anyhow::Context;
 use digsight_network::{Network, NodeId};
 use nalgebra::Point3;
 
-use crate::site::{PoseConfig, PoseSigma, SiteConfig, WORLD};
+use crate::site::{Placement, SiteConfig, Uncertainty, WORLD};
 
-/// Fixes `child` in `parent` at a configured pose, exactly or with its configured 1σ.
+/// Fixes `child` in `parent` at a resolved pose: exactly, as a prior, or as a calibration.
 fn place(
     net: &mut Network,
     parent: NodeId,
     child: NodeId,
-    pose: &PoseConfig,
-    sigma: Option<&PoseSigma>,
+    placement: &Placement,
     what: impl Fn() -> String,
 ) -> anyhow::Result<()> {
-    let t = pose
-        .isometry()
-        .map_err(anyhow::Error::msg)
-        .with_context(&what)?;
-    net.add_constraint(parent, child, t, sigma.map(PoseSigma::covariance))
-        .with_context(what)?;
+    let t = placement.pose;
+    match placement.uncertainty {
+        Uncertainty::Exact => net.add_constraint(parent, child, t, None),
+        Uncertainty::Prior(p) => net.add_constraint(parent, child, t, Some(p)),
+        Uncertainty::Calibrated(p) => net.add_calibrated_constraint(parent, child, t, p),
+    }
+    .with_context(what)?;
     Ok(())
 }
 
@@ -58,30 +58,35 @@ impl Layout {
             }
             net.find(name).with_context(|| format!("{file}: {name:?}"))
         };
-        for b in &site.bodies {
-            if let Some(pose) = &b.pose {
+        let resolved = &site.resolved;
+        for (b, placement) in site.bodies.iter().zip(&resolved.bodies) {
+            if let Some(placement) = placement {
                 let (parent, child) = (node(&net, &b.parent)?, node(&net, &b.name)?);
                 let what = || format!("{file}: bodies {:?}.pose", b.name);
-                place(&mut net, parent, child, pose, b.pose_sigma.as_ref(), what)?;
+                place(&mut net, parent, child, placement, what)?;
             }
         }
         let mut cameras = Vec::new();
-        for c in &site.cameras {
+        for (c, r) in site.cameras.iter().zip(&resolved.cameras) {
             let id = net
-                .add_camera(&c.name, site.camera_model(c))
+                .add_camera(&c.name, r.model)
                 .with_context(|| format!("{file}: camera {:?}", c.name))?;
+            if let Some(p) = r.intrinsics_covariance {
+                net.set_intrinsics_covariance(id, p)
+                    .with_context(|| format!("{file}: camera {:?} intrinsics", c.name))?;
+            }
             let body = node(&net, &c.body)?;
             let what = || format!("{file}: camera {:?}.pose", c.name);
-            place(&mut net, body, id, &c.pose, c.pose_sigma.as_ref(), what)?;
+            place(&mut net, body, id, &r.placement, what)?;
             cameras.push((c.name.clone(), id));
         }
-        for m in &site.markers {
+        for (m, placement) in site.markers.iter().zip(&resolved.markers) {
             let id = net
                 .add_marker(&m.name, site.board(m))
                 .with_context(|| format!("{file}: marker {:?}", m.name))?;
             let body = node(&net, &m.body)?;
             let what = || format!("{file}: marker {:?}.pose", m.name);
-            place(&mut net, body, id, &m.pose, m.pose_sigma.as_ref(), what)?;
+            place(&mut net, body, id, placement, what)?;
         }
         let points = site
             .points

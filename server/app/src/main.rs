@@ -1,13 +1,16 @@
 //! The `digsight` binary: command line now; the live pipeline and server come with issue 6.
 
 mod board_layout;
+mod calibration_files;
 mod cli;
 mod commands;
 mod estimation;
 mod frames;
 mod layout;
 mod site;
+mod site_calibration;
 mod studies;
+mod survey;
 
 use std::process::ExitCode;
 
@@ -20,6 +23,7 @@ fn main() -> ExitCode {
         Some(cli::Command::Estimate(args)) => commands::estimate::run(&args),
         Some(cli::Command::Predict(args)) => commands::predict::run(&args),
         Some(cli::Command::Board(args)) => commands::board::run(&args),
+        Some(cli::Command::Calibrate(args)) => commands::calibrate::run(&args),
         None => commands::serve_default(),
     };
     match result {

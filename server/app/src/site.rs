@@ -13,8 +13,8 @@ use digsight_vision::{
     CameraModel, DetectorSettings, Distortion, Intrinsics, MarkerBoard, RefineSettings, TagFamily,
 };
 use nalgebra::{
-    Isometry3, Matrix3, Matrix6, Point3, Quaternion, Rotation3, Translation3, UnitQuaternion,
-    Vector3,
+    Isometry3, Matrix3, Matrix6, Point3, Quaternion, Rotation3, SMatrix, Translation3,
+    UnitQuaternion, Vector3,
 };
 use serde::Deserialize;
 
@@ -39,6 +39,44 @@ pub struct SiteConfig {
     /// Where the file was read from, for messages.
     #[serde(skip)]
     pub path: PathBuf,
+    /// Poses, intrinsics and uncertainties with every calibration file read: what the estimator
+    /// uses. Filled by [`SiteConfig::load`].
+    #[serde(skip)]
+    pub resolved: Resolved,
+}
+
+/// How well a configured pose is known.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Uncertainty {
+    Exact,
+    /// A prior the estimator may adjust (`pose_sigma`).
+    Prior(Matrix6<f64>),
+    /// A calibration, held exact, whose uncertainty is added to the result.
+    Calibrated(Matrix6<f64>),
+}
+
+/// A child frame's pose in its parent and how well it is known.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    pub pose: Isometry3<f64>,
+    pub uncertainty: Uncertainty,
+}
+
+#[derive(Debug, Clone)]
+pub struct ResolvedCamera {
+    pub model: CameraModel,
+    pub intrinsics_covariance: Option<SMatrix<f64, 9, 9>>,
+    pub placement: Placement,
+}
+
+/// The site with its calibration files read, index for index with the configuration's lists.
+#[derive(Debug, Clone, Default)]
+pub struct Resolved {
+    pub bodies: Vec<Option<Placement>>,
+    pub cameras: Vec<ResolvedCamera>,
+    pub markers: Vec<Placement>,
+    /// Warnings to show the user (intrinsics imported without a covariance, ...).
+    pub warnings: Vec<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -50,6 +88,9 @@ pub struct EstimatorConfig {
     pub robust_loss: String,
     /// Observations whose χ² exceeds this quantile are rejected.
     pub gate_probability: f64,
+    /// Add the calibration's uncertainty (intrinsics and `calibration_sigma` / calibration-file
+    /// poses) to the reported covariances. Off, they are the image noise's alone.
+    pub calibration_covariance: bool,
 }
 
 impl Default for EstimatorConfig {
@@ -58,6 +99,7 @@ impl Default for EstimatorConfig {
             sigma_u_px: 0.2,
             robust_loss: "huber".into(),
             gate_probability: 0.999,
+            calibration_covariance: true,
         }
     }
 }
@@ -93,6 +135,9 @@ pub struct BodyConfig {
     pub parent: String,
     #[serde(default)]
     pub pose_sigma: Option<PoseSigma>,
+    /// 1σ of a known pose as a calibration: held exact, its uncertainty added to the result.
+    #[serde(default)]
+    pub calibration_sigma: Option<PoseSigma>,
     /// The pose the layout is planned for: used by `digsight predict`, never by the estimator.
     #[serde(default)]
     pub planned: Option<PoseConfig>,
@@ -105,19 +150,75 @@ pub struct CameraConfig {
     /// The body (or "world") the camera is fixed to.
     #[serde(default = "world")]
     pub body: String,
-    pub width: u32,
-    pub height: u32,
+    /// Intrinsics inline (all of width, height, fx, fy, cx, cy) or from `intrinsics_file`.
+    #[serde(default)]
+    pub width: Option<u32>,
+    #[serde(default)]
+    pub height: Option<u32>,
+    #[serde(default)]
+    pub fx: Option<f64>,
+    #[serde(default)]
+    pub fy: Option<f64>,
+    #[serde(default)]
+    pub cx: Option<f64>,
+    #[serde(default)]
+    pub cy: Option<f64>,
+    #[serde(default)]
+    pub distortion: Option<Distortion>,
+    /// 1σ of inline intrinsics (their calibration's uncertainty).
+    #[serde(default)]
+    pub intrinsics_sigma: Option<IntrinsicsSigma>,
+    /// A calibration file with the intrinsics (and their covariance): digsight's JSON
+    /// (`digsight calibrate intrinsics`, or a cluster file with refined intrinsics), a Kalibr
+    /// camchain or an OpenCV / ROS YAML. Relative to the site file.
+    #[serde(default)]
+    pub intrinsics_file: Option<PathBuf>,
+    /// Which camera of a multi-camera file (Kalibr's `cam0`, ...); default: this camera's name,
+    /// or the file's only camera.
+    #[serde(default)]
+    pub intrinsics_camera: Option<String>,
+    /// T_body_camera; or `pose_from`.
+    #[serde(default)]
+    pub pose: Option<PoseConfig>,
+    /// A cluster calibration file (`digsight calibrate cluster`): the camera's pose relative to
+    /// the cluster's reference camera, which must be on the same body with its own `pose`.
+    #[serde(default)]
+    pub pose_from: Option<PathBuf>,
+    /// 1σ of the pose as a prior the estimator may adjust (a soft constraint); absent = exact.
+    #[serde(default)]
+    pub pose_sigma: Option<PoseSigma>,
+    /// 1σ of the pose as a calibration: held exact, its uncertainty added to the result.
+    #[serde(default)]
+    pub calibration_sigma: Option<PoseSigma>,
+}
+
+/// 1σ of each intrinsic parameter, independent; absent ones are exact.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IntrinsicsSigma {
     pub fx: f64,
     pub fy: f64,
     pub cx: f64,
     pub cy: f64,
-    #[serde(default)]
-    pub distortion: Distortion,
-    /// T_body_camera.
-    pub pose: PoseConfig,
-    /// 1σ of the calibrated pose; absent = exact.
-    #[serde(default)]
-    pub pose_sigma: Option<PoseSigma>,
+    pub k1: f64,
+    pub k2: f64,
+    pub p1: f64,
+    pub p2: f64,
+    pub k3: f64,
+}
+
+impl IntrinsicsSigma {
+    pub(crate) fn covariance(&self) -> Result<SMatrix<f64, 9, 9>, String> {
+        let s = [
+            self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.p1, self.p2, self.k3,
+        ];
+        if s.iter().any(|v| !v.is_finite() || *v < 0.0) {
+            return Err("every σ must be a finite number ≥ 0".into());
+        }
+        Ok(SMatrix::<f64, 9, 9>::from_diagonal(
+            &SMatrix::<f64, 9, 1>::from_iterator(s.iter().map(|v| v * v)),
+        ))
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -135,11 +236,19 @@ pub struct MarkerConfig {
     #[serde(default)]
     pub gap: f64,
     pub ids: Vec<u32>,
-    /// T_body_marker.
-    pub pose: PoseConfig,
-    /// 1σ of the surveyed or calibrated pose; absent = exact.
+    /// T_body_marker; or `pose_from`.
+    #[serde(default)]
+    pub pose: Option<PoseConfig>,
+    /// A stick calibration file (`digsight calibrate stick`): the marker's pose in the bucket-pin
+    /// frame, which must be its body's frame.
+    #[serde(default)]
+    pub pose_from: Option<PathBuf>,
+    /// 1σ of the pose as a prior the estimator may adjust (a soft constraint); absent = exact.
     #[serde(default)]
     pub pose_sigma: Option<PoseSigma>,
+    /// 1σ of the pose as a calibration or survey: held exact, its uncertainty added to the result.
+    #[serde(default)]
+    pub calibration_sigma: Option<PoseSigma>,
 }
 
 /// A point fixed on a body whose world position the estimator reports (the bucket pin, ...).
@@ -287,10 +396,11 @@ impl SiteConfig {
             .with_context(|| format!("{}: not a valid site configuration", path.display()))?;
         config.path = path.to_owned();
         config.validate()?;
+        config.resolved = crate::site_calibration::resolve(&config)?;
         Ok(config)
     }
 
-    fn fail(&self, field: String, message: impl std::fmt::Display) -> anyhow::Error {
+    pub(crate) fn fail(&self, field: String, message: impl std::fmt::Display) -> anyhow::Error {
         anyhow::anyhow!("{}: {field}: {message}", self.path.display())
     }
 
@@ -362,26 +472,40 @@ impl SiteConfig {
             }
             if let Some(p) = &b.pose {
                 p.isometry().map_err(|m| self.fail(at("pose"), m))?;
-            } else if b.pose_sigma.is_some() {
-                return Err(self.fail(at("pose_sigma"), "goes with a known pose"));
+            } else if b.pose_sigma.is_some() || b.calibration_sigma.is_some() {
+                return Err(self.fail(at("pose_sigma"), "a σ goes with a known pose"));
             }
             if let Some(p) = &b.planned {
                 p.isometry().map_err(|m| self.fail(at("planned"), m))?;
             }
-            if let Some(s) = &b.pose_sigma {
-                s.validate().map_err(|m| self.fail(at("pose_sigma"), m))?;
-            }
+            self.check_sigmas(&at, b.pose_sigma.as_ref(), b.calibration_sigma.as_ref())?;
         }
         for (i, c) in self.cameras.iter().enumerate() {
             let at = |f: &str| format!("cameras[{i}] ({:?}).{f}", c.name);
             body_exists(at("body"), &c.body)?;
-            self.camera_model(c)
-                .validate()
-                .map_err(|err| self.fail(at("intrinsics"), err))?;
-            c.pose.isometry().map_err(|m| self.fail(at("pose"), m))?;
-            if let Some(s) = &c.pose_sigma {
-                s.validate().map_err(|m| self.fail(at("pose_sigma"), m))?;
+            self.check_inline_intrinsics(c, &at)?;
+            match (&c.pose, &c.pose_from) {
+                (Some(p), None) => {
+                    p.isometry().map_err(|m| self.fail(at("pose"), m))?;
+                }
+                (None, Some(_)) => {
+                    if c.pose_sigma.is_some() || c.calibration_sigma.is_some() {
+                        return Err(self.fail(
+                            at("pose_from"),
+                            "the cluster file's covariance is the pose's uncertainty: drop \
+                             pose_sigma / calibration_sigma",
+                        ));
+                    }
+                }
+                _ => {
+                    return Err(self.fail(
+                        at("pose"),
+                        "give exactly one of pose (T_body_camera) or pose_from (a cluster \
+                         calibration file)",
+                    ));
+                }
             }
+            self.check_sigmas(&at, c.pose_sigma.as_ref(), c.calibration_sigma.as_ref())?;
         }
         let mut tags: BTreeMap<(TagFamily, u32), &str> = BTreeMap::new();
         for (i, m) in self.markers.iter().enumerate() {
@@ -401,13 +525,27 @@ impl SiteConfig {
                     return Err(self.fail(at("ids"), format!("{} id {id} is also on marker {other:?}: every tag must belong to one marker", m.family)));
                 }
             }
-            m.pose
-                .isometry()
-                .map_err(|msg| self.fail(at("pose"), msg))?;
-            if let Some(s) = &m.pose_sigma {
-                s.validate()
-                    .map_err(|msg| self.fail(at("pose_sigma"), msg))?;
+            match (&m.pose, &m.pose_from) {
+                (Some(p), None) => {
+                    p.isometry().map_err(|msg| self.fail(at("pose"), msg))?;
+                }
+                (None, Some(_)) if m.pose_sigma.is_some() || m.calibration_sigma.is_some() => {
+                    return Err(self.fail(
+                        at("pose_from"),
+                        "the stick file's covariance is the pose's uncertainty: drop pose_sigma \
+                         / calibration_sigma",
+                    ));
+                }
+                (None, Some(_)) => {}
+                _ => {
+                    return Err(self.fail(
+                        at("pose"),
+                        "give exactly one of pose (T_body_marker) or pose_from (a stick \
+                         calibration file)",
+                    ));
+                }
             }
+            self.check_sigmas(&at, m.pose_sigma.as_ref(), m.calibration_sigma.as_ref())?;
         }
         for (i, p) in self.points.iter().enumerate() {
             let at = |f: &str| format!("points[{i}] ({:?}).{f}", p.name);
@@ -425,17 +563,86 @@ impl SiteConfig {
         Ok(())
     }
 
-    pub fn camera_model(&self, c: &CameraConfig) -> CameraModel {
+    fn check_sigmas(
+        &self,
+        at: &dyn Fn(&str) -> String,
+        prior: Option<&PoseSigma>,
+        calibration: Option<&PoseSigma>,
+    ) -> anyhow::Result<()> {
+        if prior.is_some() && calibration.is_some() {
+            return Err(self.fail(
+                at("calibration_sigma"),
+                "give pose_sigma (a prior the estimator adjusts) or calibration_sigma (a \
+                 calibration held exact), not both",
+            ));
+        }
+        if let Some(s) = prior {
+            s.validate().map_err(|m| self.fail(at("pose_sigma"), m))?;
+        }
+        if let Some(s) = calibration {
+            s.validate()
+                .map_err(|m| self.fail(at("calibration_sigma"), m))?;
+        }
+        Ok(())
+    }
+
+    /// Inline intrinsics are all there (or none, with `intrinsics_file`) and form a valid camera.
+    fn check_inline_intrinsics(
+        &self,
+        c: &CameraConfig,
+        at: &dyn Fn(&str) -> String,
+    ) -> anyhow::Result<()> {
+        let inline = [
+            ("width", c.width.is_some()),
+            ("height", c.height.is_some()),
+            ("fx", c.fx.is_some()),
+            ("fy", c.fy.is_some()),
+            ("cx", c.cx.is_some()),
+            ("cy", c.cy.is_some()),
+            ("distortion", c.distortion.is_some()),
+            ("intrinsics_sigma", c.intrinsics_sigma.is_some()),
+        ];
+        if c.intrinsics_file.is_some() {
+            if let Some((field, _)) = inline.iter().find(|(_, given)| *given) {
+                return Err(self.fail(
+                    at(field),
+                    "the intrinsics come from intrinsics_file: drop the inline ones",
+                ));
+            }
+            return Ok(());
+        }
+        if c.intrinsics_camera.is_some() {
+            return Err(self.fail(at("intrinsics_camera"), "goes with intrinsics_file"));
+        }
+        if let Some((field, _)) = inline[..6].iter().find(|(_, given)| !*given) {
+            return Err(self.fail(
+                at(field),
+                "missing: give width, height, fx, fy, cx and cy (pixels), or intrinsics_file",
+            ));
+        }
+        self.inline_model(c)
+            .validate()
+            .map_err(|err| self.fail(at("intrinsics"), err))?;
+        if let Some(sigma) = &c.intrinsics_sigma {
+            sigma
+                .covariance()
+                .map_err(|m| self.fail(at("intrinsics_sigma"), m))?;
+        }
+        Ok(())
+    }
+
+    /// The inline intrinsics (checked present by `check_inline_intrinsics`).
+    pub(crate) fn inline_model(&self, c: &CameraConfig) -> CameraModel {
         CameraModel {
-            width: c.width,
-            height: c.height,
+            width: c.width.unwrap_or_default(),
+            height: c.height.unwrap_or_default(),
             intrinsics: Intrinsics {
-                fx: c.fx,
-                fy: c.fy,
-                cx: c.cx,
-                cy: c.cy,
+                fx: c.fx.unwrap_or_default(),
+                fy: c.fy.unwrap_or_default(),
+                cx: c.cx.unwrap_or_default(),
+                cy: c.cy.unwrap_or_default(),
             },
-            distortion: c.distortion,
+            distortion: c.distortion.unwrap_or_default(),
         }
     }
 

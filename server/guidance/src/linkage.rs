@@ -496,6 +496,13 @@ impl PotentiometerMap {
         self.residual_rms
     }
 
+    /// The polynomial's coefficients, ascending powers of the normalised reading
+    /// `t = (reading − centre) / half_span`, where centre and half-span are the middle and the
+    /// half-width of [`reading_range`](Self::reading_range): what a calibration file stores.
+    pub fn normalised_coefficients(&self) -> &[f64] {
+        &self.coefficients
+    }
+
     pub fn degree(&self) -> usize {
         self.coefficients.len() - 1
     }

@@ -105,6 +105,8 @@ fn bench(c: &mut Criterion) {
     let predict_settings = PredictSettings {
         sigma_u_px: SIGMA,
         pairs: Pairs::Listed(scene.pairs.clone()),
+
+        ..PredictSettings::default()
     };
     group.bench_function("predict: layout B, stick at 10 m", |b| {
         b.iter(|| predict(black_box(&scene.net), black_box(&truth), &predict_settings).unwrap())

@@ -31,9 +31,10 @@ use nalgebra::{
     DMatrix, DVector, Isometry3, Matrix6, SMatrix, SVector, Translation3, Vector3, Vector6,
 };
 
+use crate::calibration_covariance::{CalibrationTerm, Parameters};
 use crate::chi_square::chi_square_quantile;
 use crate::covariance::{Estimate, invert_information};
-use crate::graph::{Network, NodeId, NodeKind, constraint_residual};
+use crate::graph::{Network, NetworkError, NodeId, NodeKind, constraint_residual};
 use crate::initialisation::{AMBIGUITY_MARGIN, BEHIND_CAMERA_S, Initialisation, initialise};
 use crate::marker_pose::{LmSettings, MAX_DAMPING, MarkerPoseSettings};
 use crate::observation::{
@@ -69,6 +70,10 @@ pub struct SolveSettings {
     /// Up to this many ambiguous tree edges all 2ᵏ combinations are solved and compared; beyond,
     /// greedy single flips. Each combination costs one LM run.
     pub max_exhaustive_ambiguities: usize,
+    /// Add the calibration's uncertainty (intrinsics and calibrated poses with a covariance) to
+    /// the estimate's covariance ([`crate::calibration_covariance`]); off, the covariance is the
+    /// image noise's alone (the paper's). The estimate itself is the same either way.
+    pub calibration_covariance: bool,
 }
 
 impl Default for SolveSettings {
@@ -81,6 +86,7 @@ impl Default for SolveSettings {
             lm: LmSettings::default(),
             marker_pose: MarkerPoseSettings::default(),
             max_exhaustive_ambiguities: 4,
+            calibration_covariance: true,
         }
     }
 }
@@ -131,6 +137,8 @@ pub enum SolveError {
     Singular { groups: Vec<String> },
     #[error("projection failed at an accepted step: {0}")]
     Projection(#[from] CameraError),
+    #[error("calibration: {0}")]
+    Calibration(#[from] NetworkError),
 }
 
 /// What became of one observation of the frame.
@@ -420,6 +428,11 @@ pub fn solve(
     let covariance = invert_information(&information.h).ok_or_else(|| SolveError::Singular {
         groups: problem.variable_names(),
     })?;
+    let calibration = if settings.calibration_covariance {
+        calibration_term(&problem, &poses, &covariance)?
+    } else {
+        None
+    };
 
     let mut reports = Vec::with_capacity(obs.len());
     let (mut sse, mut corners) = (0.0, 0usize);
@@ -455,7 +468,14 @@ pub fn solve(
         .map(|i| net.id(i))
         .collect();
     Ok(Solution {
-        estimate: Estimate::new(net, offset, poses, problem.var_of_root.clone(), covariance),
+        estimate: Estimate::new(
+            net,
+            offset,
+            poses,
+            problem.var_of_root.clone(),
+            covariance,
+            calibration,
+        ),
         initialisation,
         observations: reports,
         rejected,
@@ -471,6 +491,25 @@ pub fn solve(
         },
         gate_chi2,
     })
+}
+
+/// The calibration part of the covariance ([`crate::calibration_covariance`]), None if the
+/// network's calibration has no covariance.
+pub(crate) fn calibration_term(
+    problem: &Problem,
+    poses: &[Option<Isometry3<f64>>],
+    covariance: &DMatrix<f64>,
+) -> Result<Option<CalibrationTerm>, SolveError> {
+    let parameters = Parameters::of(problem.net)?;
+    if parameters.is_empty() {
+        return Ok(None);
+    }
+    Ok(Some(CalibrationTerm::new(
+        problem,
+        poses,
+        &parameters,
+        covariance,
+    )?))
 }
 
 /// Two LM runs reached the same minimum if every pose agrees to this (rad, m): converged runs
@@ -606,13 +645,13 @@ pub(crate) fn reachable(
 
 /// The least-squares problem over the posed groups: which residuals, which variables.
 pub(crate) struct Problem<'a> {
-    net: &'a Network,
-    observations: Vec<&'a Resolved<'a>>,
-    constraints: Vec<usize>,
+    pub(crate) net: &'a Network,
+    pub(crate) observations: Vec<&'a Resolved<'a>>,
+    pub(crate) constraints: Vec<usize>,
     /// Variable index per node index (group roots with a pose, except the world's).
     pub(crate) var_of_root: Vec<Option<usize>>,
     roots: Vec<usize>,
-    sigma: f64,
+    pub(crate) sigma: f64,
 }
 
 /// The problem linearised at a point: `H = Σ w J̃ᵀJ̃`, `g = Σ w J̃ᵀr̃`, `cost = Σ ρ`.
@@ -670,7 +709,7 @@ impl<'a> Problem<'a> {
         }
     }
 
-    fn dim(&self) -> usize {
+    pub(crate) fn dim(&self) -> usize {
         6 * self.roots.len()
     }
 
@@ -681,12 +720,12 @@ impl<'a> Problem<'a> {
             .collect()
     }
 
-    fn node_pose(&self, poses: &[Option<Isometry3<f64>>], i: usize) -> Isometry3<f64> {
+    pub(crate) fn node_pose(&self, poses: &[Option<Isometry3<f64>>], i: usize) -> Isometry3<f64> {
         // Every node of the problem's residuals is in a posed group (filtered in `new`).
         poses[self.net.root_of(i)].expect("posed group") * self.net.t_root(i)
     }
 
-    fn var(&self, i: usize) -> Option<usize> {
+    pub(crate) fn var(&self, i: usize) -> Option<usize> {
         self.var_of_root[self.net.root_of(i)]
     }
 
@@ -709,13 +748,15 @@ impl<'a> Problem<'a> {
             let whiten = o.whiten(self.sigma);
             let mut r8 = SVector::<f64, 8>::zeros();
             let mut j8 = SMatrix::<f64, 8, 6>::zeros();
+            let mut observation_rounding = 0.0;
             for (k, (p, z)) in o.points.iter().zip(&o.pixels).enumerate() {
                 let (r, j) = corner_residual(o.model, &t_c, &t_m, p, z)?;
                 r8.fixed_rows_mut::<2>(2 * k).copy_from(&r);
                 j8.fixed_rows_mut::<2>(2 * k).copy_from(&j);
-                rounding += r.norm() * (1.0 + z.coords.norm());
+                observation_rounding += r.norm() * (1.0 + z.coords.norm());
             }
-            rounding *= whiten.abs().max();
+            // Each observation's own whitening scales its own rounding only.
+            rounding += observation_rounding * whiten.abs().max();
             let (rw, jw) = (whiten * r8, whiten * j8);
             // The robust loss acts on each corner's pair of whitened residuals.
             for k in 0..4 {

@@ -21,6 +21,7 @@
 
 use nalgebra::{DMatrix, Isometry3, Matrix3, Matrix6, Point3, Translation3, Vector3};
 
+use crate::calibration_covariance::CalibrationTerm;
 use crate::graph::{Network, NodeId};
 use crate::se3::{hat, point_jacobian_wrt_pose};
 
@@ -42,8 +43,22 @@ pub struct Estimate {
     group_pose: Vec<Option<Isometry3<f64>>>,
     /// The variable index of each group root (None for the fixed world group and the rest).
     var_of_root: Vec<Option<usize>>,
-    /// 6n × 6n, working-frame left perturbations of the variable groups.
+    /// 6n × 6n, working-frame left perturbations of the variable groups: the image noise's part.
     covariance: DMatrix<f64>,
+    /// The calibration's part, when it was asked for and the network has a calibration with a
+    /// covariance ([`crate::calibration_covariance`]).
+    calibration: Option<CalibrationTerm>,
+}
+
+/// A node-fixed point's world position and its 3×3 covariance, and the two parts that covariance
+/// is the sum of: from the image noise, and from the calibration's uncertainty (zero when the
+/// estimate has no calibration term).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointUncertainty {
+    pub position: Point3<f64>,
+    pub covariance: Matrix3<f64>,
+    pub image: Matrix3<f64>,
+    pub calibration: Matrix3<f64>,
 }
 
 impl Estimate {
@@ -53,6 +68,7 @@ impl Estimate {
         group_pose: Vec<Option<Isometry3<f64>>>,
         var_of_root: Vec<Option<usize>>,
         covariance: DMatrix<f64>,
+        calibration: Option<CalibrationTerm>,
     ) -> Self {
         let n = net.node_count();
         Estimate {
@@ -63,6 +79,7 @@ impl Estimate {
             group_pose,
             var_of_root,
             covariance,
+            calibration,
         }
     }
 
@@ -98,8 +115,24 @@ impl Estimate {
         Some(ad * block * ad.transpose())
     }
 
-    /// Working-frame covariance block of two nodes' groups.
+    /// Working-frame covariance of two nodes: image part plus calibration part.
     fn work_block(&self, a: usize, b: usize) -> Option<Matrix6<f64>> {
+        Some(self.image_block(a, b)? + self.calibration_block(a, b)?)
+    }
+
+    /// The calibration part of two nodes' working-frame covariance (zero without the term).
+    fn calibration_block(&self, a: usize, b: usize) -> Option<Matrix6<f64>> {
+        let (ra, rb) = (self.root[a], self.root[b]);
+        self.group_pose[ra]?;
+        self.group_pose[rb]?;
+        Some(match &self.calibration {
+            Some(term) => term.block(a, self.var_of_root[ra], b, self.var_of_root[rb]),
+            None => Matrix6::zeros(),
+        })
+    }
+
+    /// The image-noise part of two nodes' working-frame covariance: their groups' block.
+    fn image_block(&self, a: usize, b: usize) -> Option<Matrix6<f64>> {
         let (ra, rb) = (self.root[a], self.root[b]);
         self.group_pose[ra]?;
         self.group_pose[rb]?;
@@ -122,6 +155,28 @@ impl Estimate {
         let block = self.work_block(i, i)?;
         let j = point_jacobian_wrt_pose(&p_work);
         Some((p_work + self.offset, j * block * j.transpose()))
+    }
+
+    /// [`Estimate::point`] with its covariance split into the image noise's and the
+    /// calibration's parts.
+    pub fn point_parts(&self, node: NodeId, p_node: &Point3<f64>) -> Option<PointUncertainty> {
+        let i = self.index(node)?;
+        let p_work = self.work_pose(i)? * p_node;
+        let j = point_jacobian_wrt_pose(&p_work);
+        let image = j * self.image_block(i, i)? * j.transpose();
+        let calibration = j * self.calibration_block(i, i)? * j.transpose();
+        Some(PointUncertainty {
+            position: p_work + self.offset,
+            covariance: image + calibration,
+            image,
+            calibration,
+        })
+    }
+
+    /// Whether the covariances include the calibration's uncertainty, and over how many
+    /// calibration parameters (0: they are the image noise's alone).
+    pub fn calibration_parameters(&self) -> usize {
+        self.calibration.as_ref().map_or(0, |t| t.dim())
     }
 
     /// The 1σ of a node-fixed point's world position along `direction` (any length; None if

@@ -24,8 +24,9 @@
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU32, Ordering};
 
+use digsight_vision::camera::N_INTRINSICS;
 use digsight_vision::{CameraError, CameraModel, MarkerBoard, MarkerError, TagFamily};
-use nalgebra::{Isometry3, Matrix6, Vector6};
+use nalgebra::{DMatrix, Isometry3, Matrix6, SMatrix, Vector6};
 
 use crate::se3::{adjoint, left_jacobian_se3_inv, local_left, log_se3};
 
@@ -93,6 +94,11 @@ pub struct Constraint {
     pub t_a_b: Isometry3<f64>,
     /// Left-perturbation covariance in frame a, (rotation, translation); `None` = exact.
     pub covariance: Option<Matrix6<f64>>,
+    /// For an exact constraint that is a calibration (a camera's pose in its cluster, the stick
+    /// marker's pose on the stick, a surveyed marker): the calibration's covariance, same
+    /// convention. The estimator holds the constraint exact and adds this uncertainty to its
+    /// result ([`crate::calibration_covariance`]).
+    pub calibration: Option<Matrix6<f64>>,
     /// `L⁻¹` for the covariance's Cholesky factor `P = L Lᵀ`: `‖L⁻¹ r‖² = rᵀ P⁻¹ r`.
     pub(crate) sqrt_information: Option<Matrix6<f64>>,
 }
@@ -135,6 +141,17 @@ pub enum NetworkError {
     #[error("the covariance of {b:?} in {a:?} is not positive definite")]
     NotPositiveDefinite { a: String, b: String },
     #[error(
+        "the calibrated pose of {b:?} in {a:?} would close a loop of exact constraints: a \
+         calibration's uncertainty needs one side that it moves"
+    )]
+    CalibratedLoop { a: String, b: String },
+    #[error("the calibration covariance of {b:?} in {a:?} is {why}")]
+    InvalidCalibrationCovariance { a: String, b: String, why: String },
+    #[error("the intrinsics covariance of camera {camera:?} is {why}")]
+    InvalidIntrinsicsCovariance { camera: String, why: String },
+    #[error("{name:?} is not a camera")]
+    NotACamera { name: String },
+    #[error(
         "the exact pose of {b:?} in {a:?} contradicts the exact constraints already joining them \
          ({rotation_rad:e} rad, {translation_m:e} m apart)"
     )]
@@ -157,6 +174,9 @@ pub struct Network {
     t_root_node: Vec<Isometry3<f64>>,
     constraints: Vec<Constraint>,
     tags: HashMap<(TagFamily, u32), usize>,
+    /// Per node: the covariance of a camera's intrinsics `[fx, fy, cx, cy, k1, k2, p1, p2, k3]`,
+    /// part of the calibration C ([`crate::calibration_covariance`]).
+    intrinsics_covariance: Vec<Option<SMatrix<f64, N_INTRINSICS, N_INTRINSICS>>>,
 }
 
 impl Default for Network {
@@ -178,6 +198,7 @@ impl Network {
             t_root_node: vec![Isometry3::identity()],
             constraints: Vec::new(),
             tags: HashMap::new(),
+            intrinsics_covariance: vec![None],
         }
     }
 
@@ -283,9 +304,69 @@ impl Network {
             b,
             t_a_b,
             covariance: covariance.map(|p| (p + p.transpose()) * 0.5),
+            calibration: None,
             sqrt_information,
         });
         Ok(ConstraintId(self.constraints.len() - 1))
+    }
+
+    /// Adds a calibrated pose `T_a_b`: exact for the estimator (it merges the two rigid groups,
+    /// and the estimate uses the calibrated value), with the calibration's covariance (left
+    /// perturbation in frame a, (rotation, translation); positive semi-definite: a direction
+    /// the calibration fixed exactly may have zero variance), which the estimator adds to its
+    /// result when asked ([`crate::SolveSettings::calibration_covariance`]).
+    ///
+    /// The two nodes must be in different rigid groups: a calibration inside a loop of exact
+    /// constraints would have no side for its error to move.
+    pub fn add_calibrated_constraint(
+        &mut self,
+        a: NodeId,
+        b: NodeId,
+        t_a_b: Isometry3<f64>,
+        covariance: Matrix6<f64>,
+    ) -> Result<ConstraintId, NetworkError> {
+        let (ia, ib) = (self.check(a)?, self.check(b)?);
+        let names = || (self.nodes[ia].name.clone(), self.nodes[ib].name.clone());
+        if ia != ib && self.root[ia] == self.root[ib] {
+            let (a, b) = names();
+            return Err(NetworkError::CalibratedLoop { a, b });
+        }
+        let covariance = semi_definite(&covariance).map_err(|why| {
+            let (a, b) = names();
+            NetworkError::InvalidCalibrationCovariance { a, b, why }
+        })?;
+        let id = self.add_constraint(a, b, t_a_b, None)?;
+        self.constraints[id.0].calibration = Some(covariance);
+        Ok(id)
+    }
+
+    /// Sets the covariance of a camera's intrinsics `[fx, fy, cx, cy, k1, k2, p1, p2, k3]`
+    /// (from its calibration; zero rows for parameters it held fixed), which the estimator adds
+    /// to its result when asked.
+    pub fn set_intrinsics_covariance(
+        &mut self,
+        camera: NodeId,
+        covariance: SMatrix<f64, N_INTRINSICS, N_INTRINSICS>,
+    ) -> Result<(), NetworkError> {
+        let i = self.check(camera)?;
+        let name = self.nodes[i].name.clone();
+        if !matches!(self.nodes[i].kind, NodeKind::Camera(_)) {
+            return Err(NetworkError::NotACamera { name });
+        }
+        let covariance = semi_definite(&covariance)
+            .map_err(|why| NetworkError::InvalidIntrinsicsCovariance { camera: name, why })?;
+        self.intrinsics_covariance[i] = Some(covariance);
+        Ok(())
+    }
+
+    /// The covariance of a camera's intrinsics, if one was set.
+    pub fn intrinsics_covariance(
+        &self,
+        camera: NodeId,
+    ) -> Option<&SMatrix<f64, N_INTRINSICS, N_INTRINSICS>> {
+        self.intrinsics_covariance
+            .get(self.check(camera).ok()?)?
+            .as_ref()
     }
 
     /// The node with this name.
@@ -422,6 +503,7 @@ impl Network {
         });
         self.root.push(index);
         self.t_root_node.push(Isometry3::identity());
+        self.intrinsics_covariance.push(None);
         Ok(self.id(index))
     }
 
@@ -460,6 +542,30 @@ impl Network {
         }
         Ok(())
     }
+}
+
+/// The covariance symmetrised, if it is a finite, symmetric, positive semi-definite matrix (its
+/// smallest eigenvalue may fall below zero by rounding: 1e-12 of the largest).
+fn semi_definite<const N: usize>(p: &SMatrix<f64, N, N>) -> Result<SMatrix<f64, N, N>, String> {
+    if !p.iter().all(|v| v.is_finite()) {
+        return Err("not finite".into());
+    }
+    let scale = p.abs().max();
+    let asymmetry = (p - p.transpose()).abs().max();
+    if asymmetry > SYMMETRY_TOLERANCE * scale {
+        return Err(format!("not symmetric (asymmetry {asymmetry:e})"));
+    }
+    let sym = (p + p.transpose()) * 0.5;
+    // Dynamic: the eigen-decomposition's bounds are not expressible for a generic size.
+    let smallest = DMatrix::from_column_slice(N, N, sym.as_slice())
+        .symmetric_eigenvalues()
+        .min();
+    if smallest < -1e-12 * scale {
+        return Err(format!(
+            "not positive semi-definite (eigenvalue {smallest:e})"
+        ));
+    }
+    Ok(sym)
 }
 
 enum CovarianceFault {

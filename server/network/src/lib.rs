@@ -16,6 +16,8 @@
 //! | bundle adjustment: LM on the manifold, χ² gating | [`bundle_adjustment`] |
 //! | covariance of the estimate: marginals, point covariance | [`covariance`] |
 //! | predicted covariance of a planned layout, without images | [`prediction`] |
+//! | the calibration's share of the covariance (the C term) | [`calibration_covariance`] |
+//! | calibration: intrinsics, camera clusters | [`calibration`] |
 //!
 //! A frame's estimate:
 //!
@@ -48,6 +50,7 @@
 
 pub mod bundle_adjustment;
 pub mod calibration;
+pub mod calibration_covariance;
 pub mod chi_square;
 pub mod covariance;
 pub mod graph;
@@ -68,7 +71,7 @@ pub use bundle_adjustment::{
     Solution, SolveError, SolveSettings, solve,
 };
 pub use chi_square::{chi_square_cdf, chi_square_quantile};
-pub use covariance::Estimate;
+pub use covariance::{Estimate, PointUncertainty};
 pub use graph::{ConstraintId, Network, NetworkError, Node, NodeId, NodeKind};
 pub use homography::{Homography, HomographyError};
 pub use initialisation::{AMBIGUITY_MARGIN, EdgeSource, InitEdge, Initialisation, PairFailure};

@@ -11,6 +11,7 @@
 //! camera's calibrated projection (C); the residual is that minus the detected pixel, whitened
 //! by σ_u in the estimator.
 
+use digsight_vision::camera::IntrinsicsJacobian;
 use digsight_vision::{CameraError, CameraModel, Detection, MarkerBoard, TagFamily};
 use nalgebra::{Isometry3, Matrix2x6, Point2, Point3, SMatrix, Vector2};
 
@@ -300,6 +301,23 @@ pub(crate) fn corner_residual(
     let r_c_w = t_w_c.rotation.inverse().to_rotation_matrix().into_inner();
     let jacobian = projection.d_point * r_c_w * point_jacobian_wrt_pose(&p_w);
     Ok((projection.pixel - pixel, jacobian))
+}
+
+/// One corner's Jacobians: with respect to the marker's left perturbation (as
+/// [`corner_residual`]) and with respect to the camera's intrinsics
+/// `[fx, fy, cx, cy, k1, k2, p1, p2, k3]` (for the calibration term).
+pub(crate) fn corner_jacobians(
+    camera: &CameraModel,
+    t_w_c: &Isometry3<f64>,
+    t_w_m: &Isometry3<f64>,
+    p_marker: &Point3<f64>,
+) -> Result<(Matrix2x6<f64>, IntrinsicsJacobian), CameraError> {
+    let p_w = t_w_m * p_marker;
+    let p_c = t_w_c.inverse_transform_point(&p_w);
+    let projection = camera.project_with_jacobians(&p_c)?;
+    let r_c_w = t_w_c.rotation.inverse().to_rotation_matrix().into_inner();
+    let jacobian = projection.d_point * r_c_w * point_jacobian_wrt_pose(&p_w);
+    Ok((jacobian, projection.d_intrinsics))
 }
 
 /// The residual alone, for evaluating a cost.

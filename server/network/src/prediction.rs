@@ -16,7 +16,9 @@
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Point2, Point3, Translation3, Vector3};
 
-use crate::bundle_adjustment::{ObservationStatus, Problem, centroid, reachable};
+use crate::bundle_adjustment::{
+    ObservationStatus, Problem, SolveError, calibration_term, centroid, reachable,
+};
 use crate::covariance::{Estimate, invert_information};
 use crate::graph::{EXACT_LOOP_TOLERANCE, Network, NetworkError, NodeId, NodeKind};
 use crate::observation::Resolved;
@@ -36,6 +38,8 @@ pub enum Pairs {
 pub struct PredictSettings {
     pub sigma_u_px: f64,
     pub pairs: Pairs,
+    /// Include the calibration's uncertainty, as [`crate::SolveSettings::calibration_covariance`].
+    pub calibration_covariance: bool,
 }
 
 impl Default for PredictSettings {
@@ -43,6 +47,7 @@ impl Default for PredictSettings {
         PredictSettings {
             sigma_u_px: crate::bundle_adjustment::DEFAULT_SIGMA_U_PX,
             pairs: Pairs::Auto,
+            calibration_covariance: true,
         }
     }
 }
@@ -323,6 +328,16 @@ pub fn predict(
     let covariance = invert_information(&information.h).ok_or_else(|| PredictError::Singular {
         groups: problem.variable_names(),
     })?;
+    let calibration = if settings.calibration_covariance {
+        calibration_term(&problem, &poses, &covariance).map_err(|e| match e {
+            SolveError::Calibration(e) => PredictError::Network(e),
+            _ => PredictError::Singular {
+                groups: problem.variable_names(),
+            },
+        })?
+    } else {
+        None
+    };
     let observations = obs
         .iter()
         .filter(|o| {
@@ -339,7 +354,14 @@ pub fn predict(
         .map(|i| net.id(i))
         .collect();
     Ok(Prediction {
-        estimate: Estimate::new(net, offset, poses, problem.var_of_root.clone(), covariance),
+        estimate: Estimate::new(
+            net,
+            offset,
+            poses,
+            problem.var_of_root.clone(),
+            covariance,
+            calibration,
+        ),
         observations,
         unobserved,
     })

@@ -20,6 +20,7 @@ fn listed(scene: &Scene) -> PredictSettings {
     PredictSettings {
         sigma_u_px: SIGMA,
         pairs: Pairs::Listed(scene.pairs.clone()),
+        ..PredictSettings::default()
     }
 }
 
@@ -726,6 +727,7 @@ fn errors_are_typed_and_name_the_thing() {
     let settings = |pairs| PredictSettings {
         sigma_u_px: SIGMA,
         pairs,
+        ..PredictSettings::default()
     };
     assert_eq!(
         predict(
@@ -795,7 +797,8 @@ fn errors_are_typed_and_name_the_thing() {
             &scene.truth(),
             &PredictSettings {
                 sigma_u_px: f64::NAN,
-                pairs: Pairs::Auto
+                pairs: Pairs::Auto,
+                ..PredictSettings::default()
             }
         )
         .unwrap_err()

@@ -4,11 +4,10 @@
 use std::io::Write;
 
 use anyhow::Context;
-use digsight_vision::image_io::load_gray;
 
 use crate::cli::EstimateArgs;
 use crate::estimation::Estimator;
-use crate::frames::{AtomicFile, FrameFolder, read_sensors};
+use crate::frames::{AtomicFile, FrameFolder, load_frame, read_sensors};
 use crate::site::SiteConfig;
 
 pub fn run(args: &EstimateArgs) -> anyhow::Result<()> {
@@ -27,17 +26,7 @@ pub fn run(args: &EstimateArgs) -> anyhow::Result<()> {
         None => Output::Stdout(std::io::stdout().lock()),
     };
     for (&number, paths) in &folder.frames {
-        // Cameras' images decode in parallel; they are independent files.
-        let images = std::thread::scope(|s| {
-            let handles: Vec<_> = paths
-                .iter()
-                .map(|p| s.spawn(move || p.as_deref().map(load_gray).transpose()))
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("image loading does not panic"))
-                .collect::<Result<Vec<_>, _>>()
-        })?;
+        let images = load_frame(paths)?;
         let mut result = estimator
             .estimate(number, &images)
             .with_context(|| format!("frame {number}"))?;

@@ -1,4 +1,5 @@
 pub mod board;
+pub mod calibrate;
 pub mod detect;
 pub mod estimate;
 pub mod predict;
@@ -8,6 +9,6 @@ pub mod predict;
 pub fn serve_default() -> anyhow::Result<()> {
     anyhow::bail!(
         "the onboard server (`digsight serve`, the default with no arguments) is not built yet; \
-         available now: `digsight detect IMAGE`. See `digsight --help`."
+         available now: `digsight detect`, `estimate`, `predict`, `board` and `calibrate`. See `digsight --help`."
     )
 }

@@ -122,19 +122,18 @@ fn site_report(site: &SiteConfig, sigma_u_px: f64) -> anyhow::Result<Report> {
     for (name, id) in &layout.bodies {
         truth.push((*id, planned_world_pose(site, name, &mut Vec::new())?));
     }
-    for c in &site.cameras {
+    for (c, r) in site.cameras.iter().zip(&site.resolved.cameras) {
         let t_world_body = planned_world_pose(site, &c.body, &mut Vec::new())?;
-        let t = c.pose.isometry().map_err(anyhow::Error::msg)?;
-        truth.push((net.find(&c.name)?, t_world_body * t));
+        truth.push((net.find(&c.name)?, t_world_body * r.placement.pose));
     }
-    for m in &site.markers {
+    for (m, placement) in site.markers.iter().zip(&site.resolved.markers) {
         let t_world_body = planned_world_pose(site, &m.body, &mut Vec::new())?;
-        let t = m.pose.isometry().map_err(anyhow::Error::msg)?;
-        truth.push((net.find(&m.name)?, t_world_body * t));
+        truth.push((net.find(&m.name)?, t_world_body * placement.pose));
     }
     let settings = PredictSettings {
         sigma_u_px,
         pairs: Pairs::Auto,
+        calibration_covariance: site.estimator.calibration_covariance,
     };
     let prediction = predict(net, &truth, &settings)
         .with_context(|| format!("{file}: predicting the planned layout"))?;
@@ -212,6 +211,9 @@ fn site_report(site: &SiteConfig, sigma_u_px: f64) -> anyhow::Result<Report> {
         )?);
     }
     report.table(table);
+    if prediction.estimate().calibration_parameters() > 0 {
+        report.table(split_table(&prediction, &rows));
+    }
     if carries_cameras {
         notes.push(
             "A body that carries the cameras (camera→marker lines above) is placed by what they \
@@ -226,6 +228,47 @@ fn site_report(site: &SiteConfig, sigma_u_px: f64) -> anyhow::Result<Report> {
         report.text(notes.join("\n"));
     }
     Ok(report)
+}
+
+/// How much of each row's uncertainty the image noise gives and how much the calibration.
+fn split_table(prediction: &Prediction, rows: &[Row]) -> Table {
+    let mut table = Table::new(
+        "site_prediction_sources",
+        "Where the uncertainty comes from: image noise (σ_u) and calibration (intrinsics, \
+         calibrated poses, surveys), 1σ in mm; they add in variance",
+        &[
+            "body / point",
+            "σz total",
+            "σz image",
+            "σz calibration",
+            "largest σ image",
+            "largest σ calibration",
+            "calibration share of the variance",
+        ],
+    );
+    let mm = |v: f64| format!("{:.3}", v.max(0.0).sqrt() * 1e3);
+    let largest = |m: &nalgebra::Matrix3<f64>| m.symmetric_eigenvalues().max();
+    for row in rows {
+        let Some(parts) = prediction.estimate().point_parts(row.node, &row.position) else {
+            continue;
+        };
+        let total = parts.covariance.trace();
+        let share = if total > 0.0 {
+            format!("{:.0} %", 100.0 * parts.calibration.trace() / total)
+        } else {
+            "-".into()
+        };
+        table.push(vec![
+            row.label.clone(),
+            mm(parts.covariance[(2, 2)]),
+            mm(parts.image[(2, 2)]),
+            mm(parts.calibration[(2, 2)]),
+            mm(largest(&parts.image)),
+            mm(largest(&parts.calibration)),
+            share,
+        ]);
+    }
+    table
 }
 
 fn name(net: &Network, id: NodeId) -> String {

@@ -250,6 +250,8 @@ pub fn predict_variant(variant: &Variant, d: f64, sigma_u_px: f64) -> anyhow::Re
     let settings = PredictSettings {
         sigma_u_px,
         pairs: Pairs::Listed(pairs),
+
+        ..PredictSettings::default()
     };
     let prediction = predict(&net, &truth, &settings)
         .with_context(|| format!("variant {} at d = {d} m", variant.column))?;

@@ -84,6 +84,8 @@ pub fn principal(
     let settings = PredictSettings {
         sigma_u_px,
         pairs: Pairs::Listed(vec![(cam, marker)]),
+
+        ..PredictSettings::default()
     };
     let prediction = predict(&net, &[(marker, *t_c_m)], &settings)?;
     let (_, cov) = prediction

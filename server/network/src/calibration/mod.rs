@@ -14,13 +14,23 @@
 //! The input is one [`CalibrationView`] per image: board points (z = 0 in the board frame) and
 //! the pixels they were detected at, e.g. from AprilTag detections of a [`MarkerBoard`] by
 //! [`CalibrationView::from_detections`].
+//!
+//! [`cluster`]: extrinsic calibration of rigidly connected cameras from surveyed markers (paper
+//! §3.2, fig. 6): every camera's world pose and its pose relative to a reference camera, with
+//! their joint covariance, optionally refining the intrinsics against their prior.
 
+pub mod cluster;
 pub mod intrinsics;
 pub mod zhang;
 
 use digsight_vision::{Detection, MarkerBoard};
 use nalgebra::{Point2, Point3};
 
+pub use cluster::{
+    ClusterCalibration, ClusterCamera, ClusterError, ClusterObservation, ClusterSettings,
+    MIN_INTRINSICS_RCOND, ObservationFit, Parameter, ParameterBlock, RefinedIntrinsics,
+    RelativePose, SurveyedMarker, UnmatchedTag, calibrate_cluster, observations_from_detections,
+};
 pub use intrinsics::{
     Calibration, CalibrationSettings, RejectedView, ViewRejection, ViewResiduals, calibrate,
     view_residuals,
