@@ -1,6 +1,5 @@
-//! Machine kinematics, design profiles, cut/fill and utility clearance.
-//!
-//! So far only the bucket linkage is here (issue 4):
+//! Machine kinematics, design profiles, cut/fill and utility clearance. Pure: no I/O beyond
+//! parsing the text it is handed.
 //!
 //! - [`linkage`]: the bucket cylinder and four-bar linkage in the stick's plane, from cylinder
 //!   stroke to bucket angle (with its analytic derivative, so potentiometer noise can be
@@ -11,12 +10,23 @@
 //!   marker frame, the teeth in the bucket frame and the bucket angle at each position (jointly
 //!   weighted, with covariances, χ² test and gross-shot rejection), and from those the
 //!   potentiometer map and a check of the linkage model.
-//!
-//! Design profiles, cut/fill and utility clearance come with issue 5; nothing here pretends to
-//! compute them yet.
+//! - [`landxml`]: what every LandXML reader shares (units, namespaced lookup, points in the
+//!   project frame, errors with file, line and element).
+//! - [`design`]: alignments, profiles, cross-sections, TIN surfaces and the native JSON trench;
+//!   station, offset and design elevation.
+//! - [`utilities`]: buried utilities (LandXML pipe networks, GeoJSON), clearance with its k-σ
+//!   buffer, alarm levels with hysteresis.
+//! - [`kinematics`]: stick pose and bucket stroke → pin, bucket angle, teeth in the world with
+//!   their covariance.
+//! - [`fix`]: the per-frame guidance result the server streams.
 
+pub mod design;
+pub mod fix;
+pub mod kinematics;
+pub mod landxml;
 pub mod linkage;
 pub mod stick_calibration;
+pub mod utilities;
 
 pub use stick_calibration::{
     StickCalibration, StickCalibrationError, StickPosition, StickSettings, SurveyedPoint,

@@ -1,0 +1,1 @@
+//! Design surfaces and trench profiles (issue 5): being built.

@@ -1,0 +1,1 @@
+//! The per-frame guidance result (issue 5): being built.

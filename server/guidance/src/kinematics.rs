@@ -1,0 +1,1 @@
+//! Machine kinematics (issue 5): being built.

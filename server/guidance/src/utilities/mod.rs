@@ -1,0 +1,1 @@
+//! Buried utilities and clearance (issue 5): being built.
