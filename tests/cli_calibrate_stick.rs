@@ -9,15 +9,11 @@ use common::*;
 
 use std::path::Path;
 
-use digsight_vision::render::placement::{facing, look_at, turned};
-use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
-use digsight_vision::{CameraModel, MarkerBoard, TagFamily};
+use digsight_vision::render::placement::{facing, turned};
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-const BENCH_EYE: Point3<f64> = Point3::new(0.0, 0.0, 2.5);
-const STICK_EYE: Point3<f64> = Point3::new(0.3, 0.0, 2.5);
 /// The pin centre in the marker frame (x right, y down, z into the board): below the marker.
 const PIN: Vector3<f64> = Vector3::new(0.05, 1.8, 0.2);
 /// Teeth: 1.4 m from the pin, the outer ones 0.5 m either side along the pin axis (marker x).
@@ -40,7 +36,7 @@ fn marker_pose(i: usize) -> Isometry3<f64> {
         1.4 + 0.1 * (f * 2.3).cos(),
     );
     turned(
-        &facing(centre, STICK_EYE).unwrap(),
+        &facing(centre, Point3::from(STICK_EYE)).unwrap(),
         (12.0 * (f * 1.1).sin()).to_radians(),
         (10.0 * (f * 0.7).cos()).to_radians(),
     )
@@ -56,35 +52,7 @@ fn reading(theta: f64) -> f64 {
 }
 
 fn render_position(dir: &Path, i: usize) {
-    let camera = CameraModel::pinhole(1280, 960, 1731.0, 1731.0, 639.5, 479.5);
-    let bench_centre = Point3::new(-1.5, 4.75, 1.0);
-    let scene = Scene {
-        markers: vec![
-            PlacedMarker {
-                board: MarkerBoard::grid(TagFamily::Tag36h11, 2, 2, 0.46, 0.10, 0),
-                pose: facing(bench_centre, BENCH_EYE).unwrap(),
-            },
-            PlacedMarker {
-                board: MarkerBoard::single(TagFamily::Tag36h11, 10, 0.46),
-                pose: marker_pose(i),
-            },
-        ],
-    };
-    let views = [
-        ("bench", look_at(BENCH_EYE, bench_centre).unwrap()),
-        (
-            "stick",
-            look_at(STICK_EYE, Point3::new(0.5, 8.5, 1.15)).unwrap(),
-        ),
-    ];
-    for (name, pose) in views {
-        let settings = RenderSettings::outdoor(100 + 2 * i as u64 + (name == "stick") as u64);
-        let r = render(&camera, &pose, &scene, &settings).unwrap();
-        std::fs::create_dir_all(dir.join(name)).unwrap();
-        r.image
-            .save(dir.join(name).join(format!("{i:06}.png")))
-            .unwrap();
-    }
+    render_prototype_frame(dir, i as u64, &marker_pose(i), 50 + i as u64);
 }
 
 fn shot(rng: &mut StdRng, p: Point3<f64>) -> String {

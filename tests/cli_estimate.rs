@@ -7,50 +7,18 @@ use common::*;
 
 use std::path::{Path, PathBuf};
 
-use digsight_vision::render::placement::{facing, look_at};
-use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
-use digsight_vision::{CameraModel, MarkerBoard, TagFamily};
+use digsight_vision::render::placement::facing;
 use nalgebra::{Matrix3, Point3, Vector3};
 
 fn config() -> PathBuf {
     prototype_b_config()
 }
 
-const BENCH_EYE: Point3<f64> = Point3::new(0.0, 0.0, 2.5);
-const STICK_EYE: Point3<f64> = Point3::new(0.3, 0.0, 2.5);
-
 /// Renders frame `n` with the stick marker at `distance`; returns the marker centre's truth.
 fn write_frame(dir: &Path, n: u32, distance: f64, seed: u64) -> Point3<f64> {
-    let camera = CameraModel::pinhole(1280, 960, 1731.0, 1731.0, 639.5, 479.5);
     let stick_centre = Point3::new(0.5, distance, 1.0);
-    let bench_centre = Point3::new(-1.5, 4.75, 1.0);
-    let scene = Scene {
-        markers: vec![
-            PlacedMarker {
-                board: MarkerBoard::grid(TagFamily::Tag36h11, 2, 2, 0.46, 0.10, 0),
-                pose: facing(bench_centre, BENCH_EYE).unwrap(),
-            },
-            PlacedMarker {
-                board: MarkerBoard::single(TagFamily::Tag36h11, 10, 0.46),
-                pose: facing(stick_centre, STICK_EYE).unwrap(),
-            },
-        ],
-    };
-    let views = [
-        ("bench", look_at(BENCH_EYE, bench_centre).unwrap()),
-        (
-            "stick",
-            look_at(STICK_EYE, Point3::new(0.5, 8.5, 1.15)).unwrap(),
-        ),
-    ];
-    for (name, pose) in views {
-        let settings = RenderSettings::outdoor(seed * 2 + (name == "stick") as u64);
-        let r = render(&camera, &pose, &scene, &settings).unwrap();
-        std::fs::create_dir_all(dir.join(name)).unwrap();
-        r.image
-            .save(dir.join(name).join(format!("{n:06}.png")))
-            .unwrap();
-    }
+    let marker = facing(stick_centre, Point3::from(STICK_EYE)).unwrap();
+    render_prototype_frame(dir, n as u64, &marker, seed);
     stick_centre
 }
 

@@ -20,33 +20,6 @@ fn t_cab_stick() -> Isometry3<f64> {
     look_at(Point3::new(0.3, 0.0, 0.0), Point3::new(0.5, 8.5, -1.35)).unwrap()
 }
 
-fn pose_json(t: &Isometry3<f64>) -> String {
-    let v = t.translation.vector;
-    let q = t.rotation.quaternion();
-    format!(
-        "{{\"translation\": [{}, {}, {}], \"quaternion\": [{}, {}, {}, {}]}}",
-        v.x, v.y, v.z, q.w, q.i, q.j, q.k
-    )
-}
-
-fn diagonal_json(sigma: &[f64]) -> String {
-    let rows: Vec<String> = (0..sigma.len())
-        .map(|r| {
-            let row: Vec<String> = (0..sigma.len())
-                .map(|c| {
-                    if r == c {
-                        format!("{:e}", sigma[r] * sigma[r])
-                    } else {
-                        "0.0".into()
-                    }
-                })
-                .collect();
-            format!("[{}]", row.join(", "))
-        })
-        .collect();
-    format!("[{}]", rows.join(", "))
-}
-
 const CREATED: &str = "2026-12-13T12:00:00Z";
 
 fn intrinsics_json() -> String {

@@ -33,6 +33,31 @@ pub enum Command {
     /// Calibrate cameras and the rig from images of boards and markers; each writes a
     /// calibration file (JSON, see README.md "Calibration files").
     Calibrate(CalibrateArgs),
+    /// Design files: check one before it goes to the machine.
+    Design(DesignArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DesignArgs {
+    #[command(subcommand)]
+    pub action: DesignAction,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DesignAction {
+    /// What a design or utility file holds: units, coordinate system, alignments (length,
+    /// stations, elements, profile), cross-sections, surfaces, pipe networks, utilities, and a
+    /// warning for every element digsight does not use.
+    Inspect(InspectArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// A LandXML file, a native JSON trench or a GeoJSON utility map.
+    pub file: PathBuf,
+    /// Print the inspection as JSON instead of a report.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -2,11 +2,13 @@
 //! the network's bundle adjustment → positions and covariances of the bodies and points. The
 //! offline `estimate` command and (later) the live server share it.
 
+use digsight_guidance::fix::{Fix, Reason, ReasonCode, ToothName};
 use digsight_network::{Frame, Loss, NodeId, Solution, SolveSettings, solve};
 use digsight_vision::{CameraModel, Detection, Detector, RefineSettings, refine_detections};
 use image::GrayImage;
 use serde::Serialize;
 
+use crate::guidance_pipeline::Guidance;
 use crate::layout::Layout;
 use crate::site::SiteConfig;
 
@@ -30,6 +32,9 @@ pub struct FrameResult {
     pub unrefined: Vec<String>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bucket_stroke_m: Option<f64>,
+    /// The guidance result (README "The Fix"), when the site has a `[bucket]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fix: Option<Fix>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -59,6 +64,7 @@ pub struct Estimator {
     detectors: Vec<Detector>,
     site: SiteConfig,
     solve: SolveSettings,
+    guidance: Option<Guidance>,
 }
 
 impl Estimator {
@@ -83,11 +89,17 @@ impl Estimator {
             calibration_covariance: e.calibration_covariance,
             ..SolveSettings::default()
         };
+        let pin_body = site
+            .bucket
+            .as_ref()
+            .and_then(|b| layout.network.find(&b.body).ok());
+        let guidance = Guidance::new(&site, pin_body)?;
         Ok(Estimator {
             layout,
             detectors,
             site,
             solve,
+            guidance,
         })
     }
 
@@ -164,10 +176,14 @@ impl Estimator {
     }
 
     /// Estimates one frame from the images of the cameras that have one (`None`: no image).
+    /// `reading` is the potentiometer's for this frame, `time` its capture time (s since the
+    /// Unix epoch), both for the guidance.
     pub fn estimate(
         &mut self,
         frame: u64,
         images: &[Option<GrayImage>],
+        reading: Option<f64>,
+        time: f64,
     ) -> anyhow::Result<FrameResult> {
         let (observations, unrefined) = self.observe(images)?;
         let net = &self.layout.network;
@@ -187,16 +203,26 @@ impl Estimator {
                 .map(|d| format!("{} {} {}", name(d.camera), d.family, d.id))
                 .collect(),
             unrefined,
-            bucket_stroke_m: None,
+            bucket_stroke_m: reading,
+            fix: None,
         };
         if observations.is_empty() {
             result.status = "no_markers_seen".into();
+            result.fix = self
+                .guidance
+                .as_mut()
+                .map(|g| g.fix(time, frame, None, reading));
             return Ok(result);
         }
         let solution = match solve(net, &observations, &self.solve) {
             Ok(s) => s,
             Err(e) => {
                 result.status = format!("solve_failed: {e}");
+                result.fix = self.guidance.as_mut().map(|g| {
+                    let mut fix = g.fix(time, frame, None, reading);
+                    fix.reasons = vec![Reason::new(ReasonCode::SolveRejected, e.to_string())];
+                    fix
+                });
                 return Ok(result);
             }
         };
@@ -233,6 +259,21 @@ impl Estimator {
             .collect();
         if !missing.is_empty() {
             result.status = format!("not_observed: {}", missing.join(", "));
+        }
+        if let Some(g) = self.guidance.as_mut() {
+            let fix = g.fix(time, frame, Some(&solution), reading);
+            if let Some(teeth) = &fix.teeth {
+                for tooth in ToothName::ALL {
+                    let t = teeth.get(tooth);
+                    result.points.push(PositionReport {
+                        name: format!("tooth-{}", tooth_name(tooth)),
+                        position: t.position,
+                        covariance: t.covariance,
+                        calibration_covariance: None,
+                    });
+                }
+            }
+            result.fix = Some(fix);
         }
         Ok(result)
     }
@@ -277,4 +318,12 @@ fn position_report(
         calibration_covariance: (estimate.calibration_parameters() > 0)
             .then(|| rows(&parts.calibration)),
     })
+}
+
+fn tooth_name(tooth: ToothName) -> &'static str {
+    match tooth {
+        ToothName::Left => "left",
+        ToothName::Centre => "centre",
+        ToothName::Right => "right",
+    }
 }

@@ -6,6 +6,7 @@ mod cli;
 mod commands;
 mod estimation;
 mod frames;
+mod guidance_pipeline;
 mod layout;
 mod site;
 mod site_calibration;
@@ -24,6 +25,7 @@ fn main() -> ExitCode {
         Some(cli::Command::Predict(args)) => commands::predict::run(&args),
         Some(cli::Command::Board(args)) => commands::board::run(&args),
         Some(cli::Command::Calibrate(args)) => commands::calibrate::run(&args),
+        Some(cli::Command::Design(args)) => commands::design::run(&args),
         None => commands::serve_default(),
     };
     match result {

@@ -36,6 +36,13 @@ pub struct SiteConfig {
     pub markers: Vec<MarkerConfig>,
     #[serde(default)]
     pub points: Vec<PointConfig>,
+    /// The bucket on the stick: what turns the stick's pose and the potentiometer's reading into
+    /// teeth positions. Absent: no teeth, no guidance.
+    #[serde(default)]
+    pub bucket: Option<BucketConfig>,
+    /// The design and the utilities the teeth are compared with.
+    #[serde(default)]
+    pub guidance: Option<GuidanceConfig>,
     /// Where the file was read from, for messages.
     #[serde(skip)]
     pub path: PathBuf,
@@ -249,6 +256,59 @@ pub struct MarkerConfig {
     /// 1σ of the pose as a calibration or survey: held exact, its uncertainty added to the result.
     #[serde(default)]
     pub calibration_sigma: Option<PoseSigma>,
+}
+
+/// The bucket: its pin frame is the frame of `body` (the stick, after `digsight calibrate
+/// stick`), its teeth and bucket-angle map come from a stick calibration file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BucketConfig {
+    /// The body whose frame is the bucket-pin frame.
+    pub body: String,
+    /// A stick calibration file (teeth in the bucket frame, potentiometer → angle map).
+    pub calibration: PathBuf,
+    /// 1σ of a potentiometer reading, in its own unit (`bucket_stroke_m`).
+    pub potentiometer_sigma: f64,
+    /// Readings may lie this far outside the calibrated range before the fix is degraded.
+    #[serde(default = "default_reading_margin")]
+    pub reading_margin: f64,
+}
+
+fn default_reading_margin() -> f64 {
+    0.02
+}
+
+/// What the teeth are compared with.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GuidanceConfig {
+    /// The design (native JSON trench or LandXML), relative to the site file.
+    #[serde(default)]
+    pub design: Option<PathBuf>,
+    /// Utility maps (LandXML pipe networks or GeoJSON), relative to the site file.
+    #[serde(default)]
+    pub utilities: Vec<PathBuf>,
+    /// The clearance buffer is k·σ along the approach direction.
+    #[serde(default = "default_k_sigma")]
+    pub k_sigma: f64,
+    /// Caution when the clearance is within this of the required one, m.
+    #[serde(default = "default_caution_band")]
+    pub caution_band_m: f64,
+    /// An alarm is lowered only once the clearance exceeds its threshold by this, m.
+    #[serde(default = "default_hysteresis")]
+    pub hysteresis_m: f64,
+}
+
+fn default_k_sigma() -> f64 {
+    3.0
+}
+
+fn default_caution_band() -> f64 {
+    1.0
+}
+
+fn default_hysteresis() -> f64 {
+    0.1
 }
 
 /// A point fixed on a body whose world position the estimator reports (the bucket pin, ...).
@@ -552,6 +612,42 @@ impl SiteConfig {
             body_exists(at("body"), &p.body)?;
             if p.position.iter().any(|v| !v.is_finite()) {
                 return Err(self.fail(at("position"), "expected three finite numbers (metres)"));
+            }
+        }
+        if let Some(b) = &self.bucket {
+            body_exists("bucket.body".into(), &b.body)?;
+            if b.body == WORLD {
+                return Err(self.fail(
+                    "bucket.body".into(),
+                    "the bucket hangs on the stick, not the world",
+                ));
+            }
+            if !(b.potentiometer_sigma.is_finite() && b.potentiometer_sigma >= 0.0) {
+                return Err(self.fail(
+                    "bucket.potentiometer_sigma".into(),
+                    "expected a number ≥ 0 in the reading's unit",
+                ));
+            }
+            if !(b.reading_margin.is_finite() && b.reading_margin >= 0.0) {
+                return Err(self.fail("bucket.reading_margin".into(), "expected a number ≥ 0"));
+            }
+        }
+        if let Some(g) = &self.guidance {
+            let positive = [
+                ("guidance.k_sigma", g.k_sigma),
+                ("guidance.caution_band_m", g.caution_band_m),
+                ("guidance.hysteresis_m", g.hysteresis_m),
+            ];
+            for (field, v) in positive {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(self.fail(field.into(), "expected a number ≥ 0"));
+                }
+            }
+            if self.bucket.is_none() {
+                return Err(self.fail(
+                    "guidance".into(),
+                    "guidance compares the teeth with the design: it needs a [bucket]",
+                ));
             }
         }
         if self.cameras.is_empty() {

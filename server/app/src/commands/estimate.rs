@@ -27,10 +27,10 @@ pub fn run(args: &EstimateArgs) -> anyhow::Result<()> {
     };
     for (&number, paths) in &folder.frames {
         let images = load_frame(paths)?;
-        let mut result = estimator
-            .estimate(number, &images)
+        let time = capture_time(paths);
+        let result = estimator
+            .estimate(number, &images, strokes.get(&number).copied(), time)
             .with_context(|| format!("frame {number}"))?;
-        result.bucket_stroke_m = strokes.get(&number).copied();
         let line = serde_json::to_string(&result)?;
         writeln!(out.writer(), "{line}")?;
     }
@@ -38,6 +38,17 @@ pub fn run(args: &EstimateArgs) -> anyhow::Result<()> {
         f.commit()?;
     }
     Ok(())
+}
+
+/// Offline frames carry no capture time: the first image's modification time stands in for it
+/// (s since the Unix epoch; 0 if the file system does not say).
+fn capture_time(paths: &[Option<std::path::PathBuf>]) -> f64 {
+    paths
+        .iter()
+        .flatten()
+        .find_map(|p| std::fs::metadata(p).ok()?.modified().ok())
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 enum Output<'a> {

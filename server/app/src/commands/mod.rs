@@ -1,5 +1,6 @@
 pub mod board;
 pub mod calibrate;
+pub mod design;
 pub mod detect;
 pub mod estimate;
 pub mod predict;

@@ -1,0 +1,268 @@
+//! From a frame's network solution and the potentiometer's reading to the guidance result (the
+//! Fix, `digsight_guidance::fix`): the bucket's kinematics, cut/fill of each tooth against the
+//! design, clearance to every utility with its alarm level. Set up once from the site's
+//! `[bucket]` and `[guidance]`; the offline `estimate` command and (later) the server share it.
+
+use std::path::Path;
+
+use anyhow::{Context, anyhow};
+use digsight_guidance::design::{Design, DesignQuery as DesignAnswer};
+use digsight_guidance::fix::{CutFill, DesignQuery, Fix, Reason, ReasonCode, ToothName};
+use digsight_guidance::kinematics::{AngleMap, AnglePolynomial, BucketModel, ToothPoint};
+use digsight_guidance::utilities::{AlarmThresholds, BucketGeometry, UtilityAlarms, UtilityMap};
+use digsight_network::{NodeId, Solution};
+
+use crate::calibration_files::StickFile;
+use crate::site::{GuidanceConfig, SiteConfig};
+
+/// How many utilities a Fix lists, nearest first.
+const LISTED_UTILITIES: usize = 5;
+
+pub struct Guidance {
+    /// The body whose frame is the bucket-pin frame.
+    pin_body: NodeId,
+    model: BucketModel,
+    reading_sigma: f64,
+    design: Option<Design>,
+    utilities: UtilityMap,
+    alarms: UtilityAlarms,
+    thresholds: AlarmThresholds,
+    k_sigma: f64,
+}
+
+impl Guidance {
+    /// None when the site has no `[bucket]`: there are no teeth to guide.
+    pub fn new(site: &SiteConfig, pin_body: Option<NodeId>) -> anyhow::Result<Option<Guidance>> {
+        let Some(bucket) = &site.bucket else {
+            return Ok(None);
+        };
+        let file = site.path.display();
+        let pin_body = pin_body.ok_or_else(|| {
+            anyhow!(
+                "{file}: bucket.body: {:?} is not a body of the network",
+                bucket.body
+            )
+        })?;
+        let model = bucket_model(&relative(site, &bucket.calibration), bucket.reading_margin)
+            .with_context(|| format!("{file}: bucket.calibration"))?;
+        let default_guidance = GuidanceConfig {
+            design: None,
+            utilities: Vec::new(),
+            k_sigma: 3.0,
+            caution_band_m: 1.0,
+            hysteresis_m: 0.1,
+        };
+        let g = site.guidance.as_ref().unwrap_or(&default_guidance);
+        let design = g
+            .design
+            .as_ref()
+            .map(|d| Design::load(&relative(site, d)))
+            .transpose()
+            .with_context(|| format!("{file}: guidance.design"))?;
+        let mut utilities = UtilityMap::default();
+        for (i, u) in g.utilities.iter().enumerate() {
+            let map = UtilityMap::load(relative(site, u))
+                .with_context(|| format!("{file}: guidance.utilities[{i}]"))?;
+            utilities.merge(map);
+        }
+        let thresholds = AlarmThresholds {
+            caution_band_m: g.caution_band_m,
+            hysteresis_m: g.hysteresis_m,
+            ..AlarmThresholds::default()
+        };
+        Ok(Some(Guidance {
+            pin_body,
+            alarms: UtilityAlarms::new(utilities.len(), thresholds),
+            model,
+            reading_sigma: bucket.potentiometer_sigma,
+            design,
+            utilities,
+            thresholds,
+            k_sigma: g.k_sigma,
+        }))
+    }
+
+    /// The Fix of one frame. `solution` is None when no marker was seen; `reading` None when
+    /// the potentiometer gave nothing for this frame.
+    pub fn fix(
+        &mut self,
+        time: f64,
+        frame: u64,
+        solution: Option<&Solution>,
+        reading: Option<f64>,
+    ) -> Fix {
+        let no_fix =
+            |code, message: &str| Fix::no_fix(time, frame, vec![Reason::new(code, message)]);
+        let Some(solution) = solution else {
+            return no_fix(ReasonCode::MarkerNotSeen, "no marker was seen");
+        };
+        let (Some(pose), Some(covariance)) = (
+            solution.pose(self.pin_body),
+            solution.covariance(self.pin_body),
+        ) else {
+            return no_fix(ReasonCode::MarkerNotSeen, "the stick was not located");
+        };
+        let Some(reading) = reading else {
+            return no_fix(
+                ReasonCode::PotentiometerOutOfRange,
+                "no potentiometer reading for this frame",
+            );
+        };
+        let kinematics =
+            match self
+                .model
+                .kinematics(&pose, &covariance, reading, self.reading_sigma)
+            {
+                Ok(k) => k,
+                Err(e) => return no_fix(ReasonCode::PotentiometerOutOfRange, &e.to_string()),
+            };
+        let mut fix = Fix::from_kinematics(time, frame, &kinematics);
+        fix.rms_reprojection_px = Some(solution.rms_px());
+        fix.observations = solution
+            .observations()
+            .iter()
+            .filter(|o| o.status == digsight_network::ObservationStatus::Inlier)
+            .count() as u64;
+        if let Some(teeth) = fix.teeth {
+            self.grade(&mut fix, &teeth);
+            self.clear(&mut fix, &teeth, time);
+        }
+        fix.finalise();
+        fix
+    }
+
+    /// Cut/fill of every tooth and the design at the reference tooth.
+    fn grade(&self, fix: &mut Fix, teeth: &digsight_guidance::fix::Teeth) {
+        let Some(design) = &self.design else {
+            fix.reasons
+                .push(Reason::new(ReasonCode::NoDesign, "no design is loaded"));
+            return;
+        };
+        let tolerance = design.tolerance();
+        let mut outside = Vec::new();
+        for tooth in ToothName::ALL {
+            let point = teeth.get(tooth);
+            let q = design.query(nalgebra::Point3::from(point.position));
+            let Some(z) = q.design_elevation else {
+                outside.push(tooth);
+                continue;
+            };
+            if !q.inside {
+                outside.push(tooth);
+            }
+            let gradient = self.gradient(design, &q);
+            if let Ok(c) =
+                CutFill::at_tooth(tooth, point, z, gradient, tolerance.above, tolerance.below)
+            {
+                fix.cut_fill.push(c);
+            }
+            if tooth == fix.reference_tooth {
+                fix.design = reference_design(design, &q);
+                // The design's cross-slope is dz/d(offset) with offset + left; the bucket's
+                // runs left → right, i.e. towards − offset.
+                fix.design_cross_slope = q.design_cross_slope.map(|s| -s);
+            }
+        }
+        if !outside.is_empty() {
+            let names: Vec<String> = outside
+                .iter()
+                .map(|t| format!("{t:?}").to_lowercase())
+                .collect();
+            fix.reasons.push(Reason::new(
+                ReasonCode::OutsideDesign,
+                format!("tooth {} beyond the design's extents", names.join(", ")),
+            ));
+        }
+    }
+
+    /// `∇z_design` in the plan (∂z/∂x, ∂z/∂y): the grade along the alignment's heading plus the
+    /// cross-slope along its left normal; zero where the design gives neither.
+    fn gradient(&self, design: &Design, q: &DesignAnswer) -> [f64; 2] {
+        let heading = q
+            .station
+            .and_then(|s| design.alignment()?.point_at(s))
+            .map(|(_, h)| h);
+        match heading {
+            Some(h) => {
+                let (grade, cross) = (
+                    q.design_grade.unwrap_or(0.0),
+                    q.design_cross_slope.unwrap_or(0.0),
+                );
+                let (t, n) = ([h.cos(), h.sin()], [-h.sin(), h.cos()]);
+                [grade * t[0] + cross * n[0], grade * t[1] + cross * n[1]]
+            }
+            None => [0.0, 0.0],
+        }
+    }
+
+    /// Clearance to every utility, alarm levels with hysteresis.
+    fn clear(&mut self, fix: &mut Fix, teeth: &digsight_guidance::fix::Teeth, time: f64) {
+        if self.utilities.is_empty() {
+            return;
+        }
+        let bucket = BucketGeometry::from_fix_teeth(teeth, 0.0);
+        let mut clearances =
+            self.utilities
+                .clearances_with(&bucket, self.k_sigma, &self.thresholds);
+        self.alarms.update(&mut clearances, time);
+        fix.utilities = clearances
+            .iter()
+            .take(LISTED_UTILITIES)
+            .map(|c| c.to_fix())
+            .collect();
+    }
+}
+
+fn reference_design(design: &Design, q: &DesignAnswer) -> Option<DesignQuery> {
+    let tolerance = design.tolerance();
+    Some(DesignQuery {
+        name: design.name.clone(),
+        station: q.station?,
+        offset: q.offset?,
+        design_elevation: q.design_elevation?,
+        tolerance_above_m: tolerance.above,
+        tolerance_below_m: tolerance.below,
+    })
+}
+
+fn relative(site: &SiteConfig, file: &Path) -> std::path::PathBuf {
+    site.path
+        .parent()
+        .map_or_else(|| file.to_owned(), |dir| dir.join(file))
+}
+
+/// The bucket model from a stick calibration file: its teeth and its potentiometer polynomial.
+fn bucket_model(path: &Path, reading_margin: f64) -> anyhow::Result<BucketModel> {
+    let stick = StickFile::load(path)?;
+    let pot = stick.potentiometer.as_ref().ok_or_else(|| {
+        anyhow!(
+            "{}: potentiometer: the file has no bucket-angle map (calibrate with potentiometer \
+             readings in sensors.jsonl)",
+            path.display()
+        )
+    })?;
+    let angle = AnglePolynomial::new(
+        pot.coefficients.clone(),
+        (pot.reading_range[0], pot.reading_range[1]),
+    )
+    .with_context(|| format!("{}: potentiometer", path.display()))?;
+    let tooth = |t: &crate::calibration_files::Tooth| ToothPoint {
+        position_bucket: t.position,
+        covariance: t.covariance,
+    };
+    let model = BucketModel {
+        angle: AngleMap::Polynomial(angle),
+        teeth: [
+            tooth(&stick.teeth.left),
+            tooth(&stick.teeth.centre),
+            tooth(&stick.teeth.right),
+        ],
+        // The fit's residual is the map's own uncertainty at any reading.
+        angle_sigma: pot.residual_rms_rad,
+        reading_margin,
+    };
+    model
+        .validate()
+        .with_context(|| format!("{}: the bucket model", path.display()))?;
+    Ok(model)
+}
