@@ -35,6 +35,27 @@ pub enum Command {
     Calibrate(CalibrateArgs),
     /// Design files: check one before it goes to the machine.
     Design(DesignArgs),
+    /// The onboard server: the live pipeline, the HTTP API and WebSocket stream, the web views.
+    /// With no arguments at all, `digsight` serves the simulated excavator of
+    /// config/sim-site.toml on http://127.0.0.1:8080.
+    Serve(ServeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    /// Site configuration (default: config/sim-site.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Where frames come from: `sim` (the simulated excavator, rendered) or `frames:DIR` (a
+    /// frame folder played once at the sim rate). `v4l` and `replay:SESSION` are not built yet.
+    #[arg(long, default_value = "sim")]
+    pub source: String,
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub bind: std::net::SocketAddr,
+    /// The folder of the web views.
+    #[arg(long)]
+    pub web: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

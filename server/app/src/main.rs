@@ -1,4 +1,4 @@
-//! The `digsight` binary: command line now; the live pipeline and server come with issue 6.
+//! The `digsight` binary: the command line, the live pipeline and the onboard server.
 
 mod board_layout;
 mod calibration_files;
@@ -8,6 +8,9 @@ mod estimation;
 mod frames;
 mod guidance_pipeline;
 mod layout;
+mod pipeline;
+mod server;
+mod sim;
 mod site;
 mod site_calibration;
 mod studies;
@@ -26,6 +29,7 @@ fn main() -> ExitCode {
         Some(cli::Command::Board(args)) => commands::board::run(&args),
         Some(cli::Command::Calibrate(args)) => commands::calibrate::run(&args),
         Some(cli::Command::Design(args)) => commands::design::run(&args),
+        Some(cli::Command::Serve(args)) => commands::serve::run(&args),
         None => commands::serve_default(),
     };
     match result {

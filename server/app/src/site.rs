@@ -43,6 +43,9 @@ pub struct SiteConfig {
     /// The design and the utilities the teeth are compared with.
     #[serde(default)]
     pub guidance: Option<GuidanceConfig>,
+    /// The onboard server.
+    #[serde(default)]
+    pub server: ServerConfig,
     /// Where the file was read from, for messages.
     #[serde(skip)]
     pub path: PathBuf,
@@ -276,6 +279,28 @@ pub struct BucketConfig {
 
 fn default_reading_margin() -> f64 {
     0.02
+}
+
+/// The onboard server's settings.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    /// A Fix older than this is never streamed as current (ms; DESIGN.md: 250).
+    pub max_fix_age_ms: f64,
+    /// The simulator's frame rate, Hz.
+    pub sim_rate_hz: f64,
+    /// The simulator's seed (the same seed renders the same frames).
+    pub sim_seed: u64,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            max_fix_age_ms: 250.0,
+            sim_rate_hz: 5.0,
+            sim_seed: 1,
+        }
+    }
 }
 
 /// What the teeth are compared with.
@@ -631,6 +656,16 @@ impl SiteConfig {
             if !(b.reading_margin.is_finite() && b.reading_margin >= 0.0) {
                 return Err(self.fail("bucket.reading_margin".into(), "expected a number ≥ 0"));
             }
+        }
+        let sv = &self.server;
+        if !(sv.max_fix_age_ms.is_finite() && sv.max_fix_age_ms > 0.0) {
+            return Err(self.fail(
+                "server.max_fix_age_ms".into(),
+                "expected a positive number of ms",
+            ));
+        }
+        if !(sv.sim_rate_hz.is_finite() && sv.sim_rate_hz > 0.0 && sv.sim_rate_hz <= 60.0) {
+            return Err(self.fail("server.sim_rate_hz".into(), "expected a rate in (0, 60] Hz"));
         }
         if let Some(g) = &self.guidance {
             let positive = [

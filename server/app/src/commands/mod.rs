@@ -4,12 +4,15 @@ pub mod design;
 pub mod detect;
 pub mod estimate;
 pub mod predict;
+pub mod serve;
 
 /// `digsight` with no arguments: DESIGN.md's contract is to serve the simulated excavator on
-/// http://127.0.0.1:8080. The server does not exist yet, and saying so beats pretending.
+/// http://127.0.0.1:8080.
 pub fn serve_default() -> anyhow::Result<()> {
-    anyhow::bail!(
-        "the onboard server (`digsight serve`, the default with no arguments) is not built yet; \
-         available now: `digsight detect`, `estimate`, `predict`, `board` and `calibrate`. See `digsight --help`."
-    )
+    serve::run(&crate::cli::ServeArgs {
+        config: None,
+        source: "sim".into(),
+        bind: std::net::SocketAddr::from(([127, 0, 0, 1], 8080)),
+        web: None,
+    })
 }

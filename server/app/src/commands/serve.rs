@@ -1,0 +1,111 @@
+//! `digsight serve` (and `digsight` with no arguments): loads the site, starts the live pipeline
+//! on its own threads and the HTTP server on a tokio runtime.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use digsight_guidance::design::Design;
+use digsight_guidance::utilities::UtilityMap;
+
+use crate::cli::ServeArgs;
+use crate::pipeline::{self, Source};
+use crate::server::{self, AppState};
+use crate::sim::SimSource;
+use crate::site::SiteConfig;
+
+/// The sample site `cargo run --release` serves, found from the working directory (the
+/// checkout) or else beside the sources the binary was built from.
+fn default_config() -> PathBuf {
+    let here = PathBuf::from("config/sim-site.toml");
+    if here.exists() {
+        return here;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/sim-site.toml")
+}
+
+fn default_web() -> PathBuf {
+    let here = PathBuf::from("web");
+    if here.is_dir() {
+        return here;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../web")
+}
+
+pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
+    let config = args.config.clone().unwrap_or_else(default_config);
+    let site = SiteConfig::load(&config)?;
+    for w in &site.resolved.warnings {
+        eprintln!("warning: {w}");
+    }
+    let cameras: Vec<String> = site.cameras.iter().map(|c| c.name.clone()).collect();
+    let rate = site.server.sim_rate_hz;
+    let source = match args.source.as_str() {
+        "sim" => Source::Sim {
+            source: Box::new(
+                SimSource::new(&site, site.server.sim_seed, rate)
+                    .with_context(|| format!("{}: the simulator", config.display()))?,
+            ),
+            rate_hz: rate,
+        },
+        s if s.starts_with("frames:") => {
+            Source::folder(Path::new(&s["frames:".len()..]), &cameras, rate)?
+        }
+        s if s == "v4l" || s.starts_with("replay:") => {
+            bail!("--source {s}: not built yet (issue 6); available: sim, frames:DIR")
+        }
+        s => bail!("--source {s:?}: expected sim or frames:DIR"),
+    };
+    let design = drawing_of_design(&site)?;
+    let utilities = drawing_of_utilities(&site)?;
+    let max_fix_age = Duration::from_secs_f64(site.server.max_fix_age_ms / 1e3);
+    let published = pipeline::start(site, source)?;
+    let state = AppState {
+        published,
+        max_fix_age,
+        design: Arc::new(design),
+        utilities: Arc::new(utilities),
+        started: Instant::now(),
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(server::serve(
+        state,
+        args.bind,
+        args.web.clone().unwrap_or_else(default_web),
+    ))
+}
+
+fn relative(site: &SiteConfig, file: &Path) -> PathBuf {
+    site.path
+        .parent()
+        .map_or_else(|| file.to_owned(), |dir| dir.join(file))
+}
+
+/// The design as the views draw it: centreline, profile, edges, tolerance.
+fn drawing_of_design(site: &SiteConfig) -> anyhow::Result<serde_json::Value> {
+    let Some(path) = site.guidance.as_ref().and_then(|g| g.design.as_ref()) else {
+        return Ok(serde_json::Value::Null);
+    };
+    let design = Design::load(&relative(site, path))?;
+    Ok(serde_json::json!({
+        "name": design.name,
+        "tolerance": design.tolerance(),
+        "station_range": design.station_range(),
+        "centreline": design.centreline(),
+        "profile": design.profile_samples(),
+        "edges": design.edges(),
+    }))
+}
+
+fn drawing_of_utilities(site: &SiteConfig) -> anyhow::Result<serde_json::Value> {
+    let mut map = UtilityMap::default();
+    for u in site.guidance.iter().flat_map(|g| &g.utilities) {
+        map.merge(UtilityMap::load(relative(site, u))?);
+    }
+    Ok(serde_json::to_value(map.polylines())?)
+}

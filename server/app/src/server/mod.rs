@@ -1,0 +1,103 @@
+//! The onboard server's HTTP side (axum): the routes, the shared state, and `serve`. The live
+//! pipeline runs on its own threads (`crate::pipeline`); handlers only read what it publishes.
+//!
+//! Routes (README, "Server API"): `/api/health`, `/api/status`, `/api/design`,
+//! `/api/utilities`, WebSocket `/api/stream`, `/metrics`, and the static `web/` views.
+
+mod metrics;
+mod stream;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use axum::Router;
+use axum::extract::State;
+use axum::http::{HeaderValue, header};
+use axum::response::{IntoResponse, Json};
+use axum::routing::get;
+use tower_http::compression::CompressionLayer;
+use tower_http::services::ServeDir;
+use tower_http::set_header::SetResponseHeaderLayer;
+
+use crate::pipeline::Published;
+
+/// What every handler can read.
+#[derive(Clone)]
+pub struct AppState {
+    pub published: Published,
+    /// A Fix older than this is never shown as current: the stream says `stale` instead.
+    pub max_fix_age: Duration,
+    /// The design and the utilities as the views draw them (JSON), prepared once.
+    pub design: Arc<serde_json::Value>,
+    pub utilities: Arc<serde_json::Value>,
+    pub started: std::time::Instant,
+}
+
+pub fn router(state: AppState, web: PathBuf) -> Router {
+    let api = Router::new()
+        .route("/api/health", get(health))
+        .route("/api/status", get(status))
+        .route("/api/design", get(design))
+        .route("/api/utilities", get(utilities))
+        .route("/api/stream", get(stream::stream))
+        .route("/metrics", get(metrics::metrics))
+        .layer(SetResponseHeaderLayer::overriding(
+            header::CACHE_CONTROL,
+            HeaderValue::from_static("no-store"),
+        ));
+    let static_files = Router::new()
+        .fallback_service(ServeDir::new(web).append_index_html_on_directories(true))
+        .layer(SetResponseHeaderLayer::if_not_present(
+            header::CACHE_CONTROL,
+            HeaderValue::from_static("public, max-age=300"),
+        ));
+    api.merge(static_files)
+        .layer(CompressionLayer::new())
+        .with_state(state)
+}
+
+/// Binds (printing the address, so that scripts and tests can find an ephemeral port) and
+/// serves until the process is stopped.
+pub async fn serve(state: AppState, bind: SocketAddr, web: PathBuf) -> anyhow::Result<()> {
+    let listener = tokio::net::TcpListener::bind(bind)
+        .await
+        .with_context(|| format!("cannot listen on {bind}"))?;
+    let addr = listener.local_addr()?;
+    println!("digsight: serving on http://{addr}");
+    axum::serve(listener, router(state, web))
+        .with_graceful_shutdown(async {
+            let _ = tokio::signal::ctrl_c().await;
+        })
+        .await
+        .context("the server stopped")
+}
+
+async fn health(State(state): State<AppState>) -> impl IntoResponse {
+    Json(serde_json::json!({
+        "status": "ok",
+        "version": env!("CARGO_PKG_VERSION"),
+        "uptime_s": state.started.elapsed().as_secs_f64(),
+    }))
+}
+
+async fn status(State(state): State<AppState>) -> impl IntoResponse {
+    let s = state.published.status.lock().expect("status lock").clone();
+    let now = crate::pipeline::now_s();
+    let fix_age_s = s.last_fix_time.map(|t| now - t);
+    Json(serde_json::json!({
+        "pipeline": s,
+        "fix_age_s": fix_age_s,
+        "max_fix_age_s": state.max_fix_age.as_secs_f64(),
+    }))
+}
+
+async fn design(State(state): State<AppState>) -> impl IntoResponse {
+    Json(state.design.as_ref().clone())
+}
+
+async fn utilities(State(state): State<AppState>) -> impl IntoResponse {
+    Json(state.utilities.as_ref().clone())
+}

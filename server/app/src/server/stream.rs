@@ -1,0 +1,116 @@
+//! WebSocket `/api/stream`: one Fix per estimated frame, as JSON text messages (README, "The
+//! Fix"), stamped with its age and a per-connection sequence number; `?max_hz=` thins it for slow
+//! clients. The safety rule: when no Fix younger than the server's limit exists (the pipeline
+//! stalled, a camera stopped, the source ended), the stream sends `no_fix` with the reason
+//! `stale` within one tick of the limit, and again every `STALE_REPEAT` while it lasts, so a
+//! client is never left showing an old number as if it were current.
+
+use std::time::{Duration, Instant};
+
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Query, State};
+use axum::response::Response;
+use digsight_guidance::fix::{Fix, Reason, ReasonCode};
+use serde::Deserialize;
+
+use super::AppState;
+use crate::pipeline::now_s;
+
+/// How often staleness is checked.
+const TICK: Duration = Duration::from_millis(50);
+/// How often a stale notice is repeated while no fresh Fix comes.
+const STALE_REPEAT: Duration = Duration::from_millis(200);
+
+#[derive(Debug, Deserialize)]
+pub struct StreamQuery {
+    /// At most this many Fixes per second (stale notices are never thinned).
+    max_hz: Option<f64>,
+}
+
+pub async fn stream(
+    ws: WebSocketUpgrade,
+    Query(query): Query<StreamQuery>,
+    State(state): State<AppState>,
+) -> Response {
+    let min_interval = query
+        .max_hz
+        .filter(|hz| hz.is_finite() && *hz > 0.0)
+        .map(|hz| Duration::from_secs_f64(1.0 / hz));
+    ws.on_upgrade(move |socket| run(socket, state, min_interval))
+}
+
+async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Duration>) {
+    let mut fixes = state.published.fix.clone();
+    let max_age = state.max_fix_age.as_secs_f64();
+    let mut sequence = 0u64;
+    let mut last_fix_sent: Option<Instant> = None;
+    let mut last_stale_sent: Option<Instant> = None;
+    let mut source_open = true;
+    let mut tick = tokio::time::interval(TICK);
+    loop {
+        tokio::select! {
+            changed = fixes.changed(), if source_open => {
+                if changed.is_err() {
+                    // The pipeline ended (a frame folder played out): only stale notices now.
+                    source_open = false;
+                    continue;
+                }
+                let Some(fix) = fixes.borrow_and_update().clone() else { continue };
+                let due = match (min_interval, last_fix_sent) {
+                    (Some(min), Some(last)) => last.elapsed() >= min,
+                    _ => true,
+                };
+                if !due {
+                    continue;
+                }
+                let now = now_s();
+                if fix.is_stale(now, max_age) {
+                    // Never a number that is already too old: the tick says `stale` instead.
+                    continue;
+                }
+                let mut fix = (*fix).clone();
+                sequence += 1;
+                fix.stamp(now, sequence, max_age);
+                if send(&mut socket, &fix).await.is_err() {
+                    break;
+                }
+                last_fix_sent = Some(Instant::now());
+                last_stale_sent = None;
+            }
+            _ = tick.tick() => {
+                let latest = fixes.borrow().clone();
+                let now = now_s();
+                let age = latest.as_ref().map(|f| now - f.time);
+                if age.is_some_and(|a| a <= max_age) {
+                    continue;
+                }
+                if last_stale_sent.is_some_and(|t| t.elapsed() < STALE_REPEAT) {
+                    continue;
+                }
+                let message = match age {
+                    Some(a) => format!("no valid fix for {:.0} ms (limit {:.0} ms)", a * 1e3, max_age * 1e3),
+                    None => "no fix yet".to_string(),
+                };
+                let frame = latest.as_ref().map_or(0, |f| f.frame);
+                let mut notice = Fix::no_fix(now, frame, vec![Reason::new(ReasonCode::Stale, message)]);
+                sequence += 1;
+                notice.sequence = sequence;
+                if send(&mut socket, &notice).await.is_err() {
+                    break;
+                }
+                last_stale_sent = Some(Instant::now());
+            }
+            message = socket.recv() => {
+                match message {
+                    None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                    Some(Ok(_)) => {}
+                }
+            }
+        }
+    }
+}
+
+async fn send(socket: &mut WebSocket, fix: &Fix) -> Result<(), axum::Error> {
+    let text = serde_json::to_string(fix).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+    socket.send(Message::Text(text.into())).await
+}
