@@ -236,3 +236,54 @@ fn facing_stick(n: u64) -> Isometry3<f64> {
         15f64.to_radians(),
     )
 }
+
+#[test]
+fn a_udp_potentiometer_is_paired_with_the_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    for n in 0..4 {
+        render_prototype_frame(&frames, n, &facing_stick(n), 90 + n);
+    }
+    let probe = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let pot = probe.local_addr().unwrap();
+    drop(probe);
+    let site = site_with_default_limit(dir.path());
+    let source = format!("frames:{}", frames.display());
+    let spec = format!("udp:{pot}");
+    let server = start(&[
+        "--config",
+        site.to_str().unwrap(),
+        "--source",
+        &source,
+        "--potentiometer",
+        &spec,
+    ]);
+    // The potentiometer streams at 50 Hz, without sample times (arrival times are used).
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let sender = {
+        let stop = std::sync::Arc::clone(&stop);
+        std::thread::spawn(move || {
+            let socket = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = socket.send_to(b"0.80\n", pot);
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+    let mut with_teeth = 0;
+    stream(server.addr, "", Duration::from_secs(30), |fix, _| {
+        if fix["teeth"].is_object() {
+            with_teeth += 1;
+            let reasons = fix["reasons"].to_string();
+            assert!(!reasons.contains("no potentiometer reading"), "{fix}");
+        }
+        with_teeth >= 2
+    });
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    sender.join().unwrap();
+    let (_, status) = get(server.addr, "/api/status");
+    let v: serde_json::Value = serde_json::from_str(&status).unwrap();
+    let input = &v["pipeline"]["potentiometer"];
+    assert!(input["readings"].as_u64().unwrap() > 10, "{input}");
+    assert!(input["last_skew_s"].as_f64().unwrap() < 0.1, "{input}");
+}

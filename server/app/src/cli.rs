@@ -56,6 +56,13 @@ pub struct ServeArgs {
     /// The folder of the web views.
     #[arg(long)]
     pub web: Option<PathBuf>,
+    /// A live potentiometer replacing the source's readings: `udp:HOST:PORT` or `serial:PATH`,
+    /// lines `READING [TIME]` (README, "Server").
+    #[arg(long)]
+    pub potentiometer: Option<String>,
+    /// Pair a reading with a frame only within this many seconds of its capture time.
+    #[arg(long, default_value_t = 0.1)]
+    pub pairing_tolerance: f64,
 }
 
 #[derive(Debug, Args)]

@@ -58,6 +58,10 @@ pub struct RejectedReport {
     pub chi2: f64,
 }
 
+/// One camera's refined detections and a line for every tag whose refinement failed; None when
+/// the camera had no image.
+pub type CameraDetections = Option<(Vec<Detection>, Vec<String>)>;
+
 /// The per-camera detectors and the solver, set up once from the site configuration.
 pub struct Estimator {
     pub layout: Layout,
@@ -105,11 +109,10 @@ impl Estimator {
 
     /// Detects and refines every camera's tags, each camera on its own thread (their detectors
     /// are independent); `None` for a camera without an image.
-    #[allow(clippy::type_complexity)]
     pub(crate) fn detect_all(
         &mut self,
         images: &[Option<GrayImage>],
-    ) -> anyhow::Result<Vec<Option<(Vec<Detection>, Vec<String>)>>> {
+    ) -> anyhow::Result<Vec<CameraDetections>> {
         let refine = self
             .site
             .refine
@@ -142,17 +145,22 @@ impl Estimator {
     /// a line for every tag whose refinement failed.
     fn observe(&mut self, images: &[Option<GrayImage>]) -> anyhow::Result<(Frame, Vec<String>)> {
         let seen = self.detect_all(images)?;
+        self.frame_of(&seen)
+    }
+
+    /// The network's frame from every camera's refined detections (None: no image).
+    fn frame_of(&self, seen: &[CameraDetections]) -> anyhow::Result<(Frame, Vec<String>)> {
         let mut observations = Frame::new();
         let mut unrefined = Vec::new();
-        for (i, found) in seen.into_iter().enumerate() {
+        for (i, found) in seen.iter().enumerate() {
             let Some((detections, failed)) = found else {
                 continue;
             };
-            unrefined.extend(failed);
+            unrefined.extend(failed.iter().cloned());
             observations.add_detections(
                 &self.layout.network,
                 self.layout.cameras[i].1,
-                &detections,
+                detections,
             )?;
         }
         Ok((observations, unrefined))
@@ -185,7 +193,27 @@ impl Estimator {
         reading: Option<f64>,
         time: f64,
     ) -> anyhow::Result<FrameResult> {
-        let (observations, unrefined) = self.observe(images)?;
+        let seen = self.detect_all(images)?;
+        self.estimate_detections(frame, &seen, reading, time)
+    }
+
+    /// [`Estimator::estimate`] from every camera's refined detections instead of its image:
+    /// what the live pipeline records, and what a replay feeds back (the same detections give
+    /// the same Fix, bit for bit).
+    pub fn estimate_detections(
+        &mut self,
+        frame: u64,
+        seen: &[CameraDetections],
+        reading: Option<f64>,
+        time: f64,
+    ) -> anyhow::Result<FrameResult> {
+        let (observations, unrefined) = self.frame_of(seen)?;
+        let down: Vec<String> = seen
+            .iter()
+            .zip(&self.layout.cameras)
+            .filter(|(found, _)| found.is_none())
+            .map(|(_, (name, _))| name.clone())
+            .collect();
         let net = &self.layout.network;
         let name = |id: NodeId| net.node(id).map(|n| n.name.clone()).unwrap_or_default();
         let mut result = FrameResult {
@@ -211,7 +239,7 @@ impl Estimator {
             result.fix = self
                 .guidance
                 .as_mut()
-                .map(|g| g.fix(time, frame, None, reading));
+                .map(|g| g.fix(time, frame, None, reading, &down));
             return Ok(result);
         }
         let solution = match solve(net, &observations, &self.solve) {
@@ -219,8 +247,9 @@ impl Estimator {
             Err(e) => {
                 result.status = format!("solve_failed: {e}");
                 result.fix = self.guidance.as_mut().map(|g| {
-                    let mut fix = g.fix(time, frame, None, reading);
-                    fix.reasons = vec![Reason::new(ReasonCode::SolveRejected, e.to_string())];
+                    let mut fix = g.fix(time, frame, None, reading, &down);
+                    // Markers were seen; the solve refused them: say that, not "not seen".
+                    fix.reasons[0] = Reason::new(ReasonCode::SolveRejected, e.to_string());
                     fix
                 });
                 return Ok(result);
@@ -261,7 +290,7 @@ impl Estimator {
             result.status = format!("not_observed: {}", missing.join(", "));
         }
         if let Some(g) = self.guidance.as_mut() {
-            let fix = g.fix(time, frame, Some(&solution), reading);
+            let fix = g.fix(time, frame, Some(&solution), reading, &down);
             if let Some(teeth) = &fix.teeth {
                 for tooth in ToothName::ALL {
                     let t = teeth.get(tooth);

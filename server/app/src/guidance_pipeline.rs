@@ -90,6 +90,25 @@ impl Guidance {
         frame: u64,
         solution: Option<&Solution>,
         reading: Option<f64>,
+        cameras_down: &[String],
+    ) -> Fix {
+        let mut fix = self.fix_of(time, frame, solution, reading);
+        for camera in cameras_down {
+            fix.reasons.push(Reason::new(
+                ReasonCode::CameraDown,
+                format!("camera {camera} delivered no image"),
+            ));
+        }
+        fix.finalise();
+        fix
+    }
+
+    fn fix_of(
+        &mut self,
+        time: f64,
+        frame: u64,
+        solution: Option<&Solution>,
+        reading: Option<f64>,
     ) -> Fix {
         let no_fix =
             |code, message: &str| Fix::no_fix(time, frame, vec![Reason::new(code, message)]);
@@ -127,7 +146,6 @@ impl Guidance {
             self.grade(&mut fix, &teeth);
             self.clear(&mut fix, &teeth, time);
         }
-        fix.finalise();
         fix
     }
 

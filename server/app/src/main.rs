@@ -9,6 +9,7 @@ mod frames;
 mod guidance_pipeline;
 mod layout;
 mod pipeline;
+mod potentiometer;
 mod server;
 mod sim;
 mod site;

@@ -16,6 +16,7 @@ use tokio::sync::watch;
 
 use crate::estimation::Estimator;
 use crate::frames::{FrameFolder, load_frame, read_sensors};
+use crate::potentiometer::PotentiometerInput;
 use crate::sim::SimSource;
 use crate::site::SiteConfig;
 
@@ -98,6 +99,8 @@ pub struct PipelineStatus {
     /// Per camera: did the last frame have an image.
     pub cameras: Vec<CameraStatus>,
     pub last_fix_time: Option<f64>,
+    /// The live potentiometer input, if one replaces the source's readings.
+    pub potentiometer: Option<crate::potentiometer::InputStatus>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -164,7 +167,11 @@ impl Rate {
 }
 
 /// Starts the pipeline's threads; they run until the process ends (or the source ends).
-pub fn start(site: SiteConfig, source: Source) -> anyhow::Result<Published> {
+pub fn start(
+    site: SiteConfig,
+    source: Source,
+    potentiometer: Option<PotentiometerInput>,
+) -> anyhow::Result<Published> {
     let cameras: Vec<String> = site.cameras.iter().map(|c| c.name.clone()).collect();
     let mut estimator = Estimator::new(site).context("setting up the estimator")?;
     let status = Arc::new(Mutex::new(PipelineStatus {
@@ -189,7 +196,7 @@ pub fn start(site: SiteConfig, source: Source) -> anyhow::Result<Published> {
     let capture_status = Arc::clone(&status);
     std::thread::Builder::new()
         .name("capture".into())
-        .spawn(move || capture_loop(source, &capture_slot, &capture_status))?;
+        .spawn(move || capture_loop(source, potentiometer, &capture_slot, &capture_status))?;
 
     let estimate_status = Arc::clone(&status);
     std::thread::Builder::new()
@@ -222,10 +229,20 @@ pub fn start(site: SiteConfig, source: Source) -> anyhow::Result<Published> {
     })
 }
 
-fn capture_loop(source: Source, slot: &Slot, status: &Mutex<PipelineStatus>) {
+fn capture_loop(
+    source: Source,
+    potentiometer: Option<PotentiometerInput>,
+    slot: &Slot,
+    status: &Mutex<PipelineStatus>,
+) {
     let mut rate = Rate(Default::default());
-    let mut publish = |c: Captured, capture_ms: f64| {
+    let mut publish = |mut c: Captured, capture_ms: f64| {
+        // A live input replaces the source's own readings, paired by capture time.
+        if let Some(input) = &potentiometer {
+            c.reading = input.reading_at(c.time);
+        }
         let mut s = status.lock().expect("status lock");
+        s.potentiometer = potentiometer.as_ref().map(PotentiometerInput::status);
         for (camera, image) in s.cameras.iter_mut().zip(&c.images) {
             camera.delivering = image.is_some();
         }

@@ -14,5 +14,7 @@ pub fn serve_default() -> anyhow::Result<()> {
         source: "sim".into(),
         bind: std::net::SocketAddr::from(([127, 0, 0, 1], 8080)),
         web: None,
+        potentiometer: None,
+        pairing_tolerance: 0.1,
     })
 }

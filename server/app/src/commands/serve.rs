@@ -11,6 +11,7 @@ use digsight_guidance::utilities::UtilityMap;
 
 use crate::cli::ServeArgs;
 use crate::pipeline::{self, Source};
+use crate::potentiometer::PotentiometerInput;
 use crate::server::{self, AppState};
 use crate::sim::SimSource;
 use crate::site::SiteConfig;
@@ -60,7 +61,15 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
     let design = drawing_of_design(&site)?;
     let utilities = drawing_of_utilities(&site)?;
     let max_fix_age = Duration::from_secs_f64(site.server.max_fix_age_ms / 1e3);
-    let published = pipeline::start(site, source)?;
+    if !(args.pairing_tolerance.is_finite() && args.pairing_tolerance > 0.0) {
+        bail!("--pairing-tolerance must be a positive number of seconds");
+    }
+    let potentiometer = args
+        .potentiometer
+        .as_deref()
+        .map(|spec| PotentiometerInput::open(spec, args.pairing_tolerance))
+        .transpose()?;
+    let published = pipeline::start(site, source, potentiometer)?;
     let state = AppState {
         published,
         max_fix_age,
