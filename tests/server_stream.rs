@@ -287,3 +287,57 @@ fn a_udp_potentiometer_is_paired_with_the_frames() {
     assert!(input["readings"].as_u64().unwrap() > 10, "{input}");
     assert!(input["last_skew_s"].as_f64().unwrap() < 0.1, "{input}");
 }
+
+/// A plain HTTP/1.1 POST of a JSON body: (status code, body).
+fn post(addr: SocketAddr, path: &str, json: &str) -> (u16, String) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "POST {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{json}",
+        json.len()
+    )
+    .unwrap();
+    let mut response = String::new();
+    s.read_to_string(&mut response).unwrap();
+    let code = response[9..12].parse().unwrap();
+    let body = response.split("\r\n\r\n").nth(1).unwrap_or("").to_string();
+    (code, body)
+}
+
+#[test]
+fn the_design_is_switched_only_to_a_listed_file() {
+    let server = start(&["--config", repo("config/sim-site.toml").to_str().unwrap()]);
+    let (code, list) = get(server.addr, "/api/designs");
+    assert_eq!(code, 200);
+    assert!(
+        list.contains("curved-trench.xml") && list.contains("straight-trench.json"),
+        "{list}"
+    );
+    let (code, body) = post(
+        server.addr,
+        "/api/design/active",
+        r#"{"file": "curved-trench.xml"}"#,
+    );
+    assert_eq!(code, 200, "{body}");
+    let (_, active) = get(server.addr, "/api/design");
+    assert!(active.contains("Curved trench"), "{active}");
+    // Only names from the listing: no way out of the design folder.
+    for bad in [
+        r#"{"file": "../config/sim-site.toml"}"#,
+        r#"{"file": "/etc/passwd"}"#,
+        r#"{"file": "nothing.xml"}"#,
+    ] {
+        let (code, body) = post(server.addr, "/api/design/active", bad);
+        assert_eq!(code, 404, "{bad}: {body}");
+    }
+    let (code, _) = post(server.addr, "/api/design/active", r#"{"path": "x"}"#);
+    assert!(
+        code == 400 || code == 422,
+        "an unknown field is refused: {code}"
+    );
+    let (_, active) = get(server.addr, "/api/design");
+    assert!(
+        active.contains("Curved trench"),
+        "a refused switch changes nothing"
+    );
+}

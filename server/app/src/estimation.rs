@@ -107,6 +107,15 @@ impl Estimator {
         })
     }
 
+    /// Switches the design the teeth are graded against (the site must have a `[bucket]`).
+    pub fn set_design(&mut self, design: digsight_guidance::design::Design) -> anyhow::Result<()> {
+        let guidance = self.guidance.as_mut().ok_or_else(|| {
+            anyhow::anyhow!("the site has no [bucket]: there is nothing to grade")
+        })?;
+        guidance.set_design(design);
+        Ok(())
+    }
+
     /// Detects and refines every camera's tags, each camera on its own thread (their detectors
     /// are independent); `None` for a camera without an image.
     pub(crate) fn detect_all(

@@ -82,6 +82,11 @@ impl Guidance {
         }))
     }
 
+    /// Grades against another design from the next frame on.
+    pub fn set_design(&mut self, design: Design) {
+        self.design = Some(design);
+    }
+
     /// The Fix of one frame. `solution` is None when no marker was seen; `reading` None when
     /// the potentiometer gave nothing for this frame.
     pub fn fix(

@@ -109,11 +109,17 @@ pub struct CameraStatus {
     pub delivering: bool,
 }
 
+/// What the server may ask of the estimator thread; applied before its next frame.
+pub enum Command {
+    SetDesign(Box<digsight_guidance::design::Design>),
+}
+
 /// What the pipeline shares with the server.
 #[derive(Clone)]
 pub struct Published {
     pub fix: watch::Receiver<Option<Arc<Fix>>>,
     pub status: Arc<Mutex<PipelineStatus>>,
+    pub commands: std::sync::mpsc::Sender<Command>,
 }
 
 /// A one-slot hand-over: `put` replaces what is there (counting it as dropped), `take` waits.
@@ -199,11 +205,22 @@ pub fn start(
         .spawn(move || capture_loop(source, potentiometer, &capture_slot, &capture_status))?;
 
     let estimate_status = Arc::clone(&status);
+    let (commands, inbox) = std::sync::mpsc::channel::<Command>();
     std::thread::Builder::new()
         .name("estimate".into())
         .spawn(move || {
             let mut rate = Rate(Default::default());
             while let Some(c) = slot.take() {
+                while let Ok(command) = inbox.try_recv() {
+                    match command {
+                        Command::SetDesign(design) => {
+                            if let Err(e) = estimator.set_design(*design) {
+                                estimate_status.lock().expect("status lock").state =
+                                    format!("failed: {e:#}");
+                            }
+                        }
+                    }
+                }
                 let started = Instant::now();
                 let result = estimator.estimate(c.frame, &c.images, c.reading, c.time);
                 let estimate_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -226,6 +243,7 @@ pub fn start(
     Ok(Published {
         fix: fix_rx,
         status,
+        commands,
     })
 }
 

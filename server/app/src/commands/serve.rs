@@ -12,6 +12,7 @@ use digsight_guidance::utilities::UtilityMap;
 use crate::cli::ServeArgs;
 use crate::pipeline::{self, Source};
 use crate::potentiometer::PotentiometerInput;
+use crate::server::design::{ActiveDesign, drawing};
 use crate::server::{self, AppState};
 use crate::sim::SimSource;
 use crate::site::SiteConfig;
@@ -58,7 +59,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         }
         s => bail!("--source {s:?}: expected sim or frames:DIR"),
     };
-    let design = drawing_of_design(&site)?;
+    let design = active_design(&site)?;
     let utilities = drawing_of_utilities(&site)?;
     let max_fix_age = Duration::from_secs_f64(site.server.max_fix_age_ms / 1e3);
     if !(args.pairing_tolerance.is_finite() && args.pairing_tolerance > 0.0) {
@@ -73,7 +74,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
     let state = AppState {
         published,
         max_fix_age,
-        design: Arc::new(design),
+        design: Arc::new(std::sync::RwLock::new(design)),
         utilities: Arc::new(utilities),
         started: Instant::now(),
     };
@@ -95,20 +96,22 @@ fn relative(site: &SiteConfig, file: &Path) -> PathBuf {
         .map_or_else(|| file.to_owned(), |dir| dir.join(file))
 }
 
-/// The design as the views draw it: centreline, profile, edges, tolerance.
-fn drawing_of_design(site: &SiteConfig) -> anyhow::Result<serde_json::Value> {
+/// The site's design as the views draw it, and the folder `/api/designs` lists.
+fn active_design(site: &SiteConfig) -> anyhow::Result<ActiveDesign> {
     let Some(path) = site.guidance.as_ref().and_then(|g| g.design.as_ref()) else {
-        return Ok(serde_json::Value::Null);
+        return Ok(ActiveDesign {
+            folder: None,
+            file: None,
+            drawing: serde_json::Value::Null,
+        });
     };
-    let design = Design::load(&relative(site, path))?;
-    Ok(serde_json::json!({
-        "name": design.name,
-        "tolerance": design.tolerance(),
-        "station_range": design.station_range(),
-        "centreline": design.centreline(),
-        "profile": design.profile_samples(),
-        "edges": design.edges(),
-    }))
+    let path = relative(site, path);
+    let design = Design::load(&path)?;
+    Ok(ActiveDesign {
+        folder: path.parent().map(Path::to_path_buf),
+        file: path.file_name().and_then(|n| n.to_str()).map(str::to_owned),
+        drawing: drawing(&design),
+    })
 }
 
 fn drawing_of_utilities(site: &SiteConfig) -> anyhow::Result<serde_json::Value> {

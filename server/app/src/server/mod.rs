@@ -1,9 +1,11 @@
 //! The onboard server's HTTP side (axum): the routes, the shared state, and `serve`. The live
 //! pipeline runs on its own threads (`crate::pipeline`); handlers only read what it publishes.
 //!
-//! Routes (README, "Server API"): `/api/health`, `/api/status`, `/api/design`,
-//! `/api/utilities`, WebSocket `/api/stream`, `/metrics`, and the static `web/` views.
+//! Routes (README, "Server"): `/api/health`, `/api/status`, `/api/design`, `/api/designs`,
+//! `/api/design/active`, `/api/utilities`, WebSocket `/api/stream`, `/metrics`, and the static
+//! `web/` views.
 
+pub mod design;
 mod metrics;
 mod stream;
 
@@ -30,8 +32,8 @@ pub struct AppState {
     pub published: Published,
     /// A Fix older than this is never shown as current: the stream says `stale` instead.
     pub max_fix_age: Duration,
-    /// The design and the utilities as the views draw them (JSON), prepared once.
-    pub design: Arc<serde_json::Value>,
+    /// The active design (switchable) and the utilities as the views draw them (JSON).
+    pub design: design::SharedDesign,
     pub utilities: Arc<serde_json::Value>,
     pub started: std::time::Instant,
 }
@@ -40,7 +42,9 @@ pub fn router(state: AppState, web: PathBuf) -> Router {
     let api = Router::new()
         .route("/api/health", get(health))
         .route("/api/status", get(status))
-        .route("/api/design", get(design))
+        .route("/api/design", get(design::active))
+        .route("/api/designs", get(design::list))
+        .route("/api/design/active", axum::routing::post(design::switch))
         .route("/api/utilities", get(utilities))
         .route("/api/stream", get(stream::stream))
         .route("/metrics", get(metrics::metrics))
@@ -92,10 +96,6 @@ async fn status(State(state): State<AppState>) -> impl IntoResponse {
         "fix_age_s": fix_age_s,
         "max_fix_age_s": state.max_fix_age.as_secs_f64(),
     }))
-}
-
-async fn design(State(state): State<AppState>) -> impl IntoResponse {
-    Json(state.design.as_ref().clone())
 }
 
 async fn utilities(State(state): State<AppState>) -> impl IntoResponse {
