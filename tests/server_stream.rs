@@ -16,10 +16,11 @@ use std::time::{Duration, Instant};
 use futures_util::StreamExt;
 use nalgebra::{Isometry3, Point3};
 
-/// The server as a child process, killed when dropped.
+/// The server as a child process, killed when dropped, recording into its own folder.
 struct Server {
     child: Child,
     addr: SocketAddr,
+    sessions: tempfile::TempDir,
 }
 
 impl Drop for Server {
@@ -30,10 +31,12 @@ impl Drop for Server {
 }
 
 fn start(args: &[&str]) -> Server {
+    let sessions = tempfile::tempdir().unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_digsight"))
         .arg("serve")
         .args(args)
-        .args(["--bind", "127.0.0.1:0"])
+        .args(["--bind", "127.0.0.1:0", "--sessions"])
+        .arg(sessions.path())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -47,7 +50,11 @@ fn start(args: &[&str]) -> Server {
         .next()
         .and_then(|a| a.parse().ok())
         .unwrap_or_else(|| panic!("no address in {line:?}"));
-    Server { child, addr }
+    Server {
+        child,
+        addr,
+        sessions,
+    }
 }
 
 fn repo(path: &str) -> PathBuf {
@@ -71,19 +78,19 @@ fn get(addr: SocketAddr, path: &str) -> (u16, String) {
     (code, body)
 }
 
-/// Messages of `/api/stream` for at most `within`, until `done` says so.
+/// Messages of a WebSocket route (`/api/stream`, a replay) for at most `within`, until `done`
+/// says so.
 fn stream(
     addr: SocketAddr,
-    query: &str,
+    path: &str,
     within: Duration,
     mut done: impl FnMut(&serde_json::Value, Instant) -> bool,
 ) {
     let runtime = tokio::runtime::Runtime::new().unwrap();
     runtime.block_on(async {
-        let (mut ws, _) =
-            tokio_tungstenite::connect_async(format!("ws://{addr}/api/stream{query}"))
-                .await
-                .expect("the WebSocket opens");
+        let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}{path}"))
+            .await
+            .expect("the WebSocket opens");
         let deadline = Instant::now() + within;
         while Instant::now() < deadline {
             let left = deadline - Instant::now();
@@ -116,19 +123,24 @@ fn serves_the_simulated_excavator_with_fixes_over_the_websocket() {
 
     let mut guided = Vec::new();
     let mut last_sequence = 0;
-    stream(server.addr, "", Duration::from_secs(60), |fix, _| {
-        let sequence = fix["sequence"].as_u64().unwrap();
-        assert!(sequence > last_sequence, "sequence numbers grow");
-        last_sequence = sequence;
-        if fix["status"] != "no_fix" {
-            assert!(
-                fix["age_s"].as_f64().unwrap() < 0.9,
-                "never an old number: {fix}"
-            );
-            guided.push(fix.clone());
-        }
-        guided.len() >= 3
-    });
+    stream(
+        server.addr,
+        "/api/stream",
+        Duration::from_secs(60),
+        |fix, _| {
+            let sequence = fix["sequence"].as_u64().unwrap();
+            assert!(sequence > last_sequence, "sequence numbers grow");
+            last_sequence = sequence;
+            if fix["status"] != "no_fix" {
+                assert!(
+                    fix["age_s"].as_f64().unwrap() < 0.9,
+                    "never an old number: {fix}"
+                );
+                guided.push(fix.clone());
+            }
+            guided.len() >= 3
+        },
+    );
     for fix in &guided {
         let cut_fill = fix["cut_fill"].as_array().unwrap();
         assert_eq!(cut_fill.len(), 3, "{fix}");
@@ -201,27 +213,32 @@ fn when_frames_stop_the_stream_says_stale_within_the_limit() {
     let server = start(&["--config", site.to_str().unwrap(), "--source", &source]);
     let mut last_fix: Option<Instant> = None;
     let mut frames_seen = 0;
-    stream(server.addr, "", Duration::from_secs(30), |fix, at| {
-        let stale = fix["status"] == "no_fix" && fix["reasons"][0]["code"] == "stale";
-        if !stale {
-            frames_seen += 1;
-            last_fix = Some(at);
-            return false;
-        }
-        let Some(last) = last_fix else { return false };
-        if frames_seen < 3 {
-            return false;
-        }
-        let after = at.duration_since(last);
-        println!(
-            "the last frame's fix, then `stale` {:.0} ms later",
-            after.as_secs_f64() * 1e3
-        );
-        // The limit (250 ms) after the fix's capture, plus one 50 ms check: well under 500 ms
-        // after the fix was sent.
-        assert!(after < Duration::from_millis(500), "{after:?}");
-        true
-    });
+    stream(
+        server.addr,
+        "/api/stream",
+        Duration::from_secs(30),
+        |fix, at| {
+            let stale = fix["status"] == "no_fix" && fix["reasons"][0]["code"] == "stale";
+            if !stale {
+                frames_seen += 1;
+                last_fix = Some(at);
+                return false;
+            }
+            let Some(last) = last_fix else { return false };
+            if frames_seen < 3 {
+                return false;
+            }
+            let after = at.duration_since(last);
+            println!(
+                "the last frame's fix, then `stale` {:.0} ms later",
+                after.as_secs_f64() * 1e3
+            );
+            // The limit (250 ms) after the fix's capture, plus one 50 ms check: well under 500 ms
+            // after the fix was sent.
+            assert!(after < Duration::from_millis(500), "{after:?}");
+            true
+        },
+    );
 }
 
 /// The stick marker facing the stick camera at 7–8 m.
@@ -271,14 +288,19 @@ fn a_udp_potentiometer_is_paired_with_the_frames() {
         })
     };
     let mut with_teeth = 0;
-    stream(server.addr, "", Duration::from_secs(30), |fix, _| {
-        if fix["teeth"].is_object() {
-            with_teeth += 1;
-            let reasons = fix["reasons"].to_string();
-            assert!(!reasons.contains("no potentiometer reading"), "{fix}");
-        }
-        with_teeth >= 2
-    });
+    stream(
+        server.addr,
+        "/api/stream",
+        Duration::from_secs(30),
+        |fix, _| {
+            if fix["teeth"].is_object() {
+                with_teeth += 1;
+                let reasons = fix["reasons"].to_string();
+                assert!(!reasons.contains("no potentiometer reading"), "{fix}");
+            }
+            with_teeth >= 2
+        },
+    );
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     sender.join().unwrap();
     let (_, status) = get(server.addr, "/api/status");
@@ -340,4 +362,82 @@ fn the_design_is_switched_only_to_a_listed_file() {
         active.contains("Curved trench"),
         "a refused switch changes nothing"
     );
+}
+
+#[test]
+fn every_run_is_recorded_replayable_exactly_and_safe_to_address() {
+    let mut server = start(&["--config", repo("config/sim-site.toml").to_str().unwrap()]);
+    let mut guided = 0;
+    stream(
+        server.addr,
+        "/api/stream",
+        Duration::from_secs(60),
+        |fix, _| {
+            if fix["status"] != "no_fix" {
+                guided += 1;
+            }
+            guided >= 3
+        },
+    );
+    let (code, list) = get(server.addr, "/api/sessions");
+    assert_eq!(code, 200);
+    let list: serde_json::Value = serde_json::from_str(&list).unwrap();
+    let id = list[0]["id"].as_str().unwrap().to_string();
+    assert_eq!(list[0]["state"], "running", "{list}");
+    let (code, info) = get(server.addr, &format!("/api/sessions/{id}"));
+    assert_eq!(code, 200, "{info}");
+    let (code, csv) = get(server.addr, &format!("/api/sessions/{id}/as-built.csv"));
+    assert_eq!(code, 200);
+    assert!(
+        csv.lines().count() >= 2,
+        "a header and the as-built rows: {csv}"
+    );
+    let (code, _) = delete(server.addr, &format!("/api/sessions/{id}"));
+    assert_eq!(code, 409, "the running session is not deleted");
+    for bad in ["..%2F..%2Fetc", "a.b", "%2Fetc%2Fpasswd"] {
+        let (code, body) = get(server.addr, &format!("/api/sessions/{bad}"));
+        assert!(code == 400 || code == 404, "{bad}: {code} {body}");
+    }
+    let (code, _) = get(server.addr, "/api/sessions/20000101T000000Z");
+    assert_eq!(code, 404);
+
+    // The recorded Fixes play back over the replay stream.
+    let mut replayed = 0;
+    stream(
+        server.addr,
+        &format!("/api/sessions/{id}/replay?speed=20"),
+        Duration::from_secs(20),
+        |fix, _| {
+            assert!(fix["frame"].is_u64());
+            replayed += 1;
+            replayed >= 2
+        },
+    );
+
+    // A power cut: the process killed outright. What was written replays to the same Fixes.
+    server.child.kill().unwrap();
+    server.child.wait().unwrap();
+    let dir = server.sessions.path().join(&id);
+    let run = digsight(&["session", "replay", dir.to_str().unwrap()]);
+    let out = stdout(&run);
+    println!("{out}{}", stderr(&run));
+    assert!(run.status.success());
+    assert!(out.contains("identical"), "{out}");
+}
+
+/// A plain HTTP/1.1 DELETE: (status code, body).
+fn delete(addr: SocketAddr, path: &str) -> (u16, String) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "DELETE {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut response = String::new();
+    s.read_to_string(&mut response).unwrap();
+    let code = response[9..12].parse().unwrap();
+    (
+        code,
+        response.split("\r\n\r\n").nth(1).unwrap_or("").to_string(),
+    )
 }

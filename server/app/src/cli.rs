@@ -39,6 +39,24 @@ pub enum Command {
     /// With no arguments at all, `digsight` serves the simulated excavator of
     /// config/sim-site.toml on http://127.0.0.1:8080.
     Serve(ServeArgs),
+    /// Recorded sessions.
+    Session(SessionArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct SessionArgs {
+    #[command(subcommand)]
+    pub action: SessionAction,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SessionAction {
+    /// Re-run the estimator on a session's recorded inputs and compare every Fix with the
+    /// recorded one.
+    Replay {
+        /// The session's folder (`sessions/<id>`).
+        dir: PathBuf,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -63,6 +81,12 @@ pub struct ServeArgs {
     /// Pair a reading with a frame only within this many seconds of its capture time.
     #[arg(long, default_value_t = 0.1)]
     pub pairing_tolerance: f64,
+    /// Record every run as a session in this folder (README, "Sessions").
+    #[arg(long, default_value = "sessions")]
+    pub sessions: PathBuf,
+    /// Do not record.
+    #[arg(long)]
+    pub no_record: bool,
 }
 
 #[derive(Debug, Args)]

@@ -10,6 +10,7 @@ mod guidance_pipeline;
 mod layout;
 mod pipeline;
 mod potentiometer;
+mod recorder;
 mod server;
 mod sim;
 mod site;
@@ -31,6 +32,7 @@ fn main() -> ExitCode {
         Some(cli::Command::Calibrate(args)) => commands::calibrate::run(&args),
         Some(cli::Command::Design(args)) => commands::design::run(&args),
         Some(cli::Command::Serve(args)) => commands::serve::run(&args),
+        Some(cli::Command::Session(args)) => commands::session::run(&args),
         None => commands::serve_default(),
     };
     match result {

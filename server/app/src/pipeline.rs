@@ -17,6 +17,7 @@ use tokio::sync::watch;
 use crate::estimation::Estimator;
 use crate::frames::{FrameFolder, load_frame, read_sensors};
 use crate::potentiometer::PotentiometerInput;
+use crate::recorder::Recorder;
 use crate::sim::SimSource;
 use crate::site::SiteConfig;
 
@@ -99,6 +100,10 @@ pub struct PipelineStatus {
     /// Per camera: did the last frame have an image.
     pub cameras: Vec<CameraStatus>,
     pub last_fix_time: Option<f64>,
+    /// The last failure to record, if any (recording never stops guidance).
+    pub recorder_error: Option<String>,
+    /// The session being recorded.
+    pub session: Option<String>,
     /// The live potentiometer input, if one replaces the source's readings.
     pub potentiometer: Option<crate::potentiometer::InputStatus>,
 }
@@ -177,10 +182,12 @@ pub fn start(
     site: SiteConfig,
     source: Source,
     potentiometer: Option<PotentiometerInput>,
+    mut recorder: Option<Recorder>,
 ) -> anyhow::Result<Published> {
     let cameras: Vec<String> = site.cameras.iter().map(|c| c.name.clone()).collect();
     let mut estimator = Estimator::new(site).context("setting up the estimator")?;
     let status = Arc::new(Mutex::new(PipelineStatus {
+        session: recorder.as_ref().map(|r| r.id().to_string()),
         source: source.describe(),
         state: "running".into(),
         cameras: cameras
@@ -222,12 +229,13 @@ pub fn start(
                     }
                 }
                 let started = Instant::now();
-                let result = estimator.estimate(c.frame, &c.images, c.reading, c.time);
+                let result = estimate_and_record(&mut estimator, recorder.as_mut(), &c);
                 let estimate_ms = started.elapsed().as_secs_f64() * 1e3;
                 let mut s = estimate_status.lock().expect("status lock");
                 match result {
-                    Ok(r) => {
-                        if let Some(fix) = r.fix {
+                    Ok((fix, recording_error)) => {
+                        s.recorder_error = recording_error;
+                        if let Some(fix) = fix {
                             s.last_fix_time = Some(fix.time);
                             let _ = fix_tx.send(Some(Arc::new(fix)));
                         }
@@ -239,12 +247,39 @@ pub fn start(
                 s.estimate_rate_hz = rate.tick();
                 s.latency_ms = (now_s() - c.time) * 1e3;
             }
+            if let Some(mut r) = recorder {
+                let _ = r.event("source_ended", "the frame source delivered its last frame");
+                let _ = r.stop();
+            }
         })?;
     Ok(Published {
         fix: fix_rx,
         status,
         commands,
     })
+}
+
+/// One frame through detection, the recorder (its inputs), the estimator and the recorder
+/// again (its Fix): the Fix, and what went wrong recording (recording never stops guidance).
+fn estimate_and_record(
+    estimator: &mut Estimator,
+    mut recorder: Option<&mut Recorder>,
+    c: &Captured,
+) -> anyhow::Result<(Option<Fix>, Option<String>)> {
+    let seen = estimator.detect_all(&c.images)?;
+    let mut recording_error = None;
+    if let Some(r) = recorder.as_deref_mut()
+        && let Err(e) = r.record_frame(c.frame, c.time, c.reading, &seen, Some(&c.images))
+    {
+        recording_error = Some(format!("{e:#}"));
+    }
+    let result = estimator.estimate_detections(c.frame, &seen, c.reading, c.time)?;
+    if let (Some(r), Some(fix)) = (recorder, &result.fix)
+        && let Err(e) = r.record_fix(fix)
+    {
+        recording_error = Some(format!("{e:#}"));
+    }
+    Ok((result.fix, recording_error))
 }
 
 fn capture_loop(

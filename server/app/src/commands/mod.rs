@@ -5,6 +5,7 @@ pub mod detect;
 pub mod estimate;
 pub mod predict;
 pub mod serve;
+pub mod session;
 
 /// `digsight` with no arguments: DESIGN.md's contract is to serve the simulated excavator on
 /// http://127.0.0.1:8080.
@@ -16,5 +17,7 @@ pub fn serve_default() -> anyhow::Result<()> {
         web: None,
         potentiometer: None,
         pairing_tolerance: 0.1,
+        sessions: "sessions".into(),
+        no_record: false,
     })
 }

@@ -12,6 +12,7 @@ use digsight_guidance::utilities::UtilityMap;
 use crate::cli::ServeArgs;
 use crate::pipeline::{self, Source};
 use crate::potentiometer::PotentiometerInput;
+use crate::recorder::{Recorder, RecorderSettings, SessionStore};
 use crate::server::design::{ActiveDesign, drawing};
 use crate::server::{self, AppState};
 use crate::sim::SimSource;
@@ -70,13 +71,26 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         .as_deref()
         .map(|spec| PotentiometerInput::open(spec, args.pairing_tolerance))
         .transpose()?;
-    let published = pipeline::start(site, source, potentiometer)?;
+    let (recorder, sessions) = if args.no_record {
+        (None, None)
+    } else {
+        let recorder = Recorder::start(
+            &args.sessions,
+            &site,
+            &source.describe(),
+            RecorderSettings::default(),
+        )
+        .with_context(|| format!("--sessions {}: cannot record", args.sessions.display()))?;
+        (Some(recorder), Some(SessionStore::new(&args.sessions)))
+    };
+    let published = pipeline::start(site, source, potentiometer, recorder)?;
     let state = AppState {
         published,
         max_fix_age,
         design: Arc::new(std::sync::RwLock::new(design)),
         utilities: Arc::new(utilities),
         started: Instant::now(),
+        sessions,
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

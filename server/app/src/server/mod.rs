@@ -7,6 +7,7 @@
 
 pub mod design;
 mod metrics;
+mod sessions;
 mod stream;
 
 use std::net::SocketAddr;
@@ -36,6 +37,8 @@ pub struct AppState {
     pub design: design::SharedDesign,
     pub utilities: Arc<serde_json::Value>,
     pub started: std::time::Instant,
+    /// The recorded sessions, if this server records.
+    pub sessions: Option<crate::recorder::SessionStore>,
 }
 
 pub fn router(state: AppState, web: PathBuf) -> Router {
@@ -47,6 +50,13 @@ pub fn router(state: AppState, web: PathBuf) -> Router {
         .route("/api/design/active", axum::routing::post(design::switch))
         .route("/api/utilities", get(utilities))
         .route("/api/stream", get(stream::stream))
+        .route("/api/sessions", get(sessions::list))
+        .route(
+            "/api/sessions/{id}",
+            get(sessions::info).delete(sessions::delete),
+        )
+        .route("/api/sessions/{id}/as-built.csv", get(sessions::as_built))
+        .route("/api/sessions/{id}/replay", get(sessions::replay))
         .route("/metrics", get(metrics::metrics))
         .layer(SetResponseHeaderLayer::overriding(
             header::CACHE_CONTROL,

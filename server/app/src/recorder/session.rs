@@ -1,0 +1,306 @@
+//! A session folder and its metadata: `<root>/<id>/session.json`, the id (UTC start time), and
+//! `config/`: a copy of the site file and of every file it names, so that a session replays with
+//! exactly the configuration and calibration it ran with.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::frames::AtomicFile;
+
+pub const SESSION_FILE: &str = "session.json";
+pub const CONFIG_DIR: &str = "config";
+pub const INPUTS_FILE: &str = "inputs.jsonl";
+pub const FIXES_FILE: &str = "fixes.jsonl";
+pub const EVENTS_FILE: &str = "events.jsonl";
+pub const IMAGES_DIR: &str = "images";
+
+/// Longest id accepted.
+const MAX_ID_LEN: usize = 64;
+
+/// Refuses anything but a plain, non-empty name of `[0-9A-Za-z_-]` (at most 64 characters):
+/// no `.`, `..`, `/`, `\`, NUL. Guards every path built from a session id (the HTTP routes)
+/// against path traversal.
+pub fn validate_id(id: &str) -> anyhow::Result<()> {
+    if id.is_empty() || id.len() > MAX_ID_LEN {
+        bail!("session id must have 1 to {MAX_ID_LEN} characters");
+    }
+    if !id
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    {
+        bail!("session id {id:?}: only letters, digits, '_' and '-' are allowed");
+    }
+    Ok(())
+}
+
+/// `YYYYMMDDTHHMMSSZ` for a time in s since the Unix epoch (UTC).
+pub fn utc_id(time: f64) -> String {
+    let secs = time.floor() as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    let (y, m, d) = crate::calibration_files::common::civil_from_days(days);
+    format!(
+        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+/// Creates `<root>/<utc id>` (or `<utc id>-2`, `-3`, … if taken) and returns its id and path.
+/// `create_dir` is atomic: two recorders never share a folder.
+pub fn create_session_dir(root: &Path, time: f64) -> anyhow::Result<(String, PathBuf)> {
+    std::fs::create_dir_all(root)
+        .with_context(|| format!("cannot create the sessions folder {}", root.display()))?;
+    let base = utc_id(time);
+    for n in 1..1000 {
+        let id = if n == 1 {
+            base.clone()
+        } else {
+            format!("{base}-{n}")
+        };
+        let dir = root.join(&id);
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok((id, dir)),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e).with_context(|| format!("cannot create {}", dir.display())),
+        }
+    }
+    bail!("{}: too many sessions started at {base}", root.display())
+}
+
+/// Counts of what a session holds.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counts {
+    pub frames: u64,
+    pub fixes: u64,
+    pub images: u64,
+    /// Images not recorded because the encoder was still busy with earlier ones (or failed).
+    #[serde(default)]
+    pub images_dropped: u64,
+    pub events: u64,
+}
+
+/// One file of `config/`: what it was (its role in the site file, where it was read from) and
+/// its name in `config/`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ConfigFile {
+    /// The site file's key, e.g. `cameras[1].intrinsics_file`, `bucket.calibration`, or
+    /// `site` for the site file itself.
+    pub role: String,
+    /// The path as the site file gave it.
+    pub given: String,
+    /// Where it was read from.
+    pub source: String,
+    /// Its name in `config/`.
+    pub copy: String,
+}
+
+/// `session.json`: written atomically at start, periodically, and at stop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionMeta {
+    pub id: String,
+    /// s since the Unix epoch.
+    pub start_time: f64,
+    /// None until the session is stopped (or if it never was: a crash).
+    pub end_time: Option<f64>,
+    pub digsight_version: String,
+    /// The frame source, e.g. "sim (2 Hz)".
+    pub source: String,
+    /// The site file's name in `config/` (loadable as is: its file names point into `config/`).
+    pub site_file: String,
+    /// Camera names in the site's order (the order of `inputs.jsonl`'s `cameras`).
+    pub cameras: Vec<String>,
+    /// Folder name of each camera under `images/` (the camera's name when it is a safe name).
+    pub image_dirs: Vec<String>,
+    pub counts: Counts,
+    /// Stopped properly. A session that is neither closed nor running was interrupted (crash or
+    /// power cut): its files are still readable up to the last whole line.
+    pub closed: bool,
+    /// The recorder's settings.
+    pub settings: serde_json::Value,
+    /// What `config/` holds.
+    pub config_files: Vec<ConfigFile>,
+}
+
+impl SessionMeta {
+    pub fn write(&self, dir: &Path) -> anyhow::Result<()> {
+        let mut file = AtomicFile::create(&dir.join(SESSION_FILE))?;
+        serde_json::to_writer_pretty(&mut file.file, self)?;
+        file.file.write_all(b"\n")?;
+        file.commit()
+    }
+
+    pub fn read(dir: &Path) -> anyhow::Result<SessionMeta> {
+        let path = dir.join(SESSION_FILE);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a session file", path.display()))
+    }
+}
+
+/// The keys of a site file that name other files: (table path, key, is a list).
+const FILE_KEYS: [(&str, &str); 6] = [
+    ("cameras", "intrinsics_file"),
+    ("cameras", "pose_from"),
+    ("markers", "pose_from"),
+    ("bucket", "calibration"),
+    ("guidance", "design"),
+    ("guidance", "utilities"),
+];
+
+/// Copies the site file and every file it names into `config_dir`, keeping their names (a
+/// different file of the same name gets `-2`, `-3`, … before its extension), and writes the
+/// site file with its file names pointing at the copies; the site file as read is kept beside
+/// it as `<name>.original`. Returns the site file's name in `config_dir` and what was copied.
+pub fn copy_config(
+    site_path: &Path,
+    config_dir: &Path,
+) -> anyhow::Result<(String, Vec<ConfigFile>)> {
+    std::fs::create_dir_all(config_dir)
+        .with_context(|| format!("cannot create {}", config_dir.display()))?;
+    let text = std::fs::read_to_string(site_path)
+        .with_context(|| format!("cannot read {}", site_path.display()))?;
+    let mut table: toml::Table = toml::from_str(&text)
+        .with_context(|| format!("{}: not a TOML file", site_path.display()))?;
+    let base = site_path.parent().unwrap_or(Path::new(""));
+    let site_name = file_name(site_path)?;
+    let mut copier = Copier {
+        dir: config_dir,
+        used: BTreeMap::from([(site_name.clone(), PathBuf::new())]),
+        files: Vec::new(),
+    };
+    for (section, key) in FILE_KEYS {
+        let Some(value) = table.get_mut(section) else {
+            continue;
+        };
+        // `[[cameras]]` is an array of tables, `[bucket]` a table.
+        let tables: Vec<(String, &mut toml::Table)> = match value {
+            toml::Value::Array(items) => items
+                .iter_mut()
+                .enumerate()
+                .filter_map(|(i, v)| v.as_table_mut().map(|t| (format!("{section}[{i}]"), t)))
+                .collect(),
+            toml::Value::Table(t) => vec![(section.to_string(), t)],
+            _ => Vec::new(),
+        };
+        for (at, t) in tables {
+            let role = format!("{at}.{key}");
+            match t.get_mut(key) {
+                Some(toml::Value::String(given)) => {
+                    *given = copier.copy(&role, given, base)?;
+                }
+                Some(toml::Value::Array(list)) => {
+                    for (j, v) in list.iter_mut().enumerate() {
+                        if let toml::Value::String(given) = v {
+                            *given = copier.copy(&format!("{role}[{j}]"), given, base)?;
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    let mut files = vec![ConfigFile {
+        role: "site".into(),
+        given: site_path.display().to_string(),
+        source: site_path.display().to_string(),
+        copy: site_name.clone(),
+    }];
+    files.append(&mut copier.files);
+    let rewritten = format!(
+        "# The site file {} as a digsight session recorded it: its file names point at the\n\
+         # copies beside it ({site_name}.original is the file as read).\n\n{}",
+        site_path.display(),
+        toml::to_string(&table).context("writing the session's site file")?
+    );
+    std::fs::write(config_dir.join(&site_name), rewritten)
+        .with_context(|| format!("cannot write {}", config_dir.join(&site_name).display()))?;
+    std::fs::write(config_dir.join(format!("{site_name}.original")), text)?;
+    Ok((site_name, files))
+}
+
+fn file_name(path: &Path) -> anyhow::Result<String> {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .with_context(|| format!("{}: not a file name", path.display()))
+}
+
+struct Copier<'a> {
+    dir: &'a Path,
+    /// Name in `config/` → the file it is a copy of.
+    used: BTreeMap<String, PathBuf>,
+    files: Vec<ConfigFile>,
+}
+
+impl Copier<'_> {
+    /// Copies `given` (relative to `base`, as the site loader resolves it) and returns its name.
+    fn copy(&mut self, role: &str, given: &str, base: &Path) -> anyhow::Result<String> {
+        let source = base.join(given);
+        let canonical = source
+            .canonicalize()
+            .with_context(|| format!("{role}: cannot find {}", source.display()))?;
+        let name = file_name(&source)?;
+        let (stem, ext) = match name.rsplit_once('.') {
+            Some((s, e)) if !s.is_empty() => (s.to_string(), format!(".{e}")),
+            _ => (name.clone(), String::new()),
+        };
+        let mut copy = name.clone();
+        for n in 2.. {
+            match self.used.get(&copy) {
+                Some(p) if *p == canonical => break,
+                Some(_) => copy = format!("{stem}-{n}{ext}"),
+                None => {
+                    std::fs::copy(&canonical, self.dir.join(&copy))
+                        .with_context(|| format!("{role}: cannot copy {}", canonical.display()))?;
+                    self.used.insert(copy.clone(), canonical.clone());
+                    break;
+                }
+            }
+        }
+        self.files.push(ConfigFile {
+            role: role.to_string(),
+            given: given.to_string(),
+            source: canonical.display().to_string(),
+            copy: copy.clone(),
+        });
+        Ok(copy)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ids_are_safe_names() {
+        for bad in [
+            "",
+            "..",
+            ".",
+            "a/b",
+            "../x",
+            "a\\b",
+            "x.y",
+            "a\0b",
+            &"a".repeat(65),
+        ] {
+            assert!(validate_id(bad).is_err(), "{bad:?} accepted");
+        }
+        for good in ["20261213T160000Z", "20261213T160000Z-2", "a_b-C9"] {
+            validate_id(good).unwrap();
+        }
+    }
+
+    #[test]
+    fn utc_ids() {
+        assert_eq!(utc_id(0.0), "19700101T000000Z");
+        // 2026-12-13 16:00:00 UTC.
+        assert_eq!(utc_id(1_797_177_600.7), "20261213T160000Z");
+        assert_eq!(utc_id(951_782_400.0), "20000229T000000Z");
+    }
+}

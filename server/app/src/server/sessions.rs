@@ -1,0 +1,156 @@
+//! The session routes: `GET /api/sessions` (newest first), `GET /api/sessions/{id}` (its
+//! metadata), `GET /api/sessions/{id}/as-built.csv` (the as-built points), `DELETE
+//! /api/sessions/{id}` (an operator action; never the running session) and WebSocket
+//! `/api/sessions/{id}/replay?speed=S&from=T` (the recorded Fixes paced by their capture times,
+//! from T seconds into the session). Every id is checked against the session-id grammar before
+//! any path is formed, so no request reaches outside the sessions folder.
+
+use std::time::Duration;
+
+use axum::Json;
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Path, Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+
+use super::AppState;
+use crate::recorder::{SessionStore, replay_fixes, validate_id};
+
+fn refuse(code: StatusCode, message: String) -> Response {
+    (code, Json(serde_json::json!({ "error": message }))).into_response()
+}
+
+/// The store and a checked session id, or the response that refuses them.
+fn checked(state: &AppState, id: &str) -> Result<SessionStore, Response> {
+    let Some(store) = state.sessions.clone() else {
+        return Err(refuse(
+            StatusCode::NOT_FOUND,
+            "this server records no sessions".into(),
+        ));
+    };
+    validate_id(id).map_err(|e| refuse(StatusCode::BAD_REQUEST, e.to_string()))?;
+    Ok(store)
+}
+
+pub async fn list(State(state): State<AppState>) -> Response {
+    match &state.sessions {
+        None => Json(serde_json::json!([])).into_response(),
+        Some(store) => match store.list() {
+            Ok(list) => Json(list).into_response(),
+            Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, format!("{e:#}")),
+        },
+    }
+}
+
+pub async fn info(State(state): State<AppState>, Path(id): Path<String>) -> Response {
+    let store = match checked(&state, &id) {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
+    match store.info(&id) {
+        Ok(info) => Json(info).into_response(),
+        Err(e) => refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+    }
+}
+
+pub async fn as_built(State(state): State<AppState>, Path(id): Path<String>) -> Response {
+    let store = match checked(&state, &id) {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
+    match store.export_csv(&id) {
+        Ok(csv) => (
+            [
+                (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
+                (
+                    header::CONTENT_DISPOSITION,
+                    format!("attachment; filename=\"{id}-as-built.csv\""),
+                ),
+            ],
+            csv,
+        )
+            .into_response(),
+        Err(e) => refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+    }
+}
+
+pub async fn delete(State(state): State<AppState>, Path(id): Path<String>) -> Response {
+    let store = match checked(&state, &id) {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
+    if store.info(&id).is_err() {
+        return refuse(StatusCode::NOT_FOUND, format!("no session {id}"));
+    }
+    match store.delete(&id) {
+        Ok(()) => StatusCode::NO_CONTENT.into_response(),
+        Err(e) => refuse(StatusCode::CONFLICT, format!("{e:#}")),
+    }
+}
+
+#[derive(Debug, Deserialize)]
+pub struct ReplayQuery {
+    /// Playback speed (1 = real time; default 1; at most 100).
+    speed: Option<f64>,
+    /// Start this many seconds into the session (default 0).
+    from: Option<f64>,
+}
+
+pub async fn replay(
+    ws: WebSocketUpgrade,
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(query): Query<ReplayQuery>,
+) -> Response {
+    let store = match checked(&state, &id) {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
+    let dir = match store.dir(&id) {
+        Ok(d) if d.is_dir() => d,
+        _ => return refuse(StatusCode::NOT_FOUND, format!("no session {id}")),
+    };
+    let speed = query.speed.unwrap_or(1.0);
+    if !(speed.is_finite() && speed > 0.0 && speed <= 100.0) {
+        return refuse(StatusCode::BAD_REQUEST, "speed must be in (0, 100]".into());
+    }
+    let from = query.from.unwrap_or(0.0).max(0.0);
+    ws.on_upgrade(move |socket| play(socket, dir, speed, from))
+}
+
+/// Sends the recorded Fixes, each after the recorded gap to the previous one divided by the
+/// speed; the file is read on a blocking thread.
+async fn play(mut socket: WebSocket, dir: std::path::PathBuf, speed: f64, from: f64) {
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<(f64, String)>(64);
+    tokio::task::spawn_blocking(move || {
+        let Ok(fixes) = replay_fixes(&dir) else {
+            return;
+        };
+        let mut start = None;
+        for (time, fix) in fixes {
+            let first = *start.get_or_insert(time);
+            if time - first < from {
+                continue;
+            }
+            let Ok(text) = serde_json::to_string(&fix) else {
+                continue;
+            };
+            if tx.blocking_send((time, text)).is_err() {
+                return;
+            }
+        }
+    });
+    let mut previous: Option<f64> = None;
+    while let Some((time, text)) = rx.recv().await {
+        if let Some(p) = previous {
+            let gap = ((time - p) / speed).clamp(0.0, 10.0);
+            tokio::time::sleep(Duration::from_secs_f64(gap)).await;
+        }
+        previous = Some(time);
+        if socket.send(Message::Text(text.into())).await.is_err() {
+            return;
+        }
+    }
+    let _ = socket.send(Message::Close(None)).await;
+}
