@@ -63,19 +63,40 @@ fn repo(path: &str) -> PathBuf {
         .join(path)
 }
 
-/// A plain HTTP/1.1 GET: (status code, body).
-fn get(addr: SocketAddr, path: &str) -> (u16, String) {
+/// One plain HTTP/1.1 request (a JSON body if any): (status code, body).
+fn request(addr: SocketAddr, method: &str, path: &str, json: Option<&str>) -> (u16, String) {
     let mut s = TcpStream::connect(addr).unwrap();
+    let body = json.unwrap_or("");
+    let content = json.map_or(String::new(), |j| {
+        format!(
+            "Content-Type: application/json\r\nContent-Length: {}\r\n",
+            j.len()
+        )
+    });
     write!(
         s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{content}Connection: close\r\n\r\n{body}"
     )
     .unwrap();
     let mut response = String::new();
     s.read_to_string(&mut response).unwrap();
     let code = response[9..12].parse().unwrap();
-    let body = response.split("\r\n\r\n").nth(1).unwrap_or("").to_string();
-    (code, body)
+    (
+        code,
+        response.split("\r\n\r\n").nth(1).unwrap_or("").to_string(),
+    )
+}
+
+fn get(addr: SocketAddr, path: &str) -> (u16, String) {
+    request(addr, "GET", path, None)
+}
+
+fn post(addr: SocketAddr, path: &str, json: &str) -> (u16, String) {
+    request(addr, "POST", path, Some(json))
+}
+
+fn delete(addr: SocketAddr, path: &str) -> (u16, String) {
+    request(addr, "DELETE", path, None)
 }
 
 /// Messages of a WebSocket route (`/api/stream`, a replay) for at most `within`, until `done`
@@ -310,22 +331,6 @@ fn a_udp_potentiometer_is_paired_with_the_frames() {
     assert!(input["last_skew_s"].as_f64().unwrap() < 0.1, "{input}");
 }
 
-/// A plain HTTP/1.1 POST of a JSON body: (status code, body).
-fn post(addr: SocketAddr, path: &str, json: &str) -> (u16, String) {
-    let mut s = TcpStream::connect(addr).unwrap();
-    write!(
-        s,
-        "POST {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{json}",
-        json.len()
-    )
-    .unwrap();
-    let mut response = String::new();
-    s.read_to_string(&mut response).unwrap();
-    let code = response[9..12].parse().unwrap();
-    let body = response.split("\r\n\r\n").nth(1).unwrap_or("").to_string();
-    (code, body)
-}
-
 #[test]
 fn the_design_is_switched_only_to_a_listed_file() {
     let server = start(&["--config", repo("config/sim-site.toml").to_str().unwrap()]);
@@ -423,21 +428,4 @@ fn every_run_is_recorded_replayable_exactly_and_safe_to_address() {
     println!("{out}{}", stderr(&run));
     assert!(run.status.success());
     assert!(out.contains("identical"), "{out}");
-}
-
-/// A plain HTTP/1.1 DELETE: (status code, body).
-fn delete(addr: SocketAddr, path: &str) -> (u16, String) {
-    let mut s = TcpStream::connect(addr).unwrap();
-    write!(
-        s,
-        "DELETE {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
-    )
-    .unwrap();
-    let mut response = String::new();
-    s.read_to_string(&mut response).unwrap();
-    let code = response[9..12].parse().unwrap();
-    (
-        code,
-        response.split("\r\n\r\n").nth(1).unwrap_or("").to_string(),
-    )
 }
