@@ -147,7 +147,11 @@ impl SimScene {
             &camera.model,
             &self.camera_pose(i, state),
             scene,
-            &RenderSettings::outdoor(seed),
+            // The cameras do not move on the cab: the same background every frame, new noise.
+            &RenderSettings {
+                background_seed: Some(0x5eed_0000 + i as u64),
+                ..RenderSettings::outdoor(seed)
+            },
         )
         .with_context(|| format!("rendering camera {:?}", camera.name))?;
         Ok(rendered.image)

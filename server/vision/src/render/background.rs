@@ -17,7 +17,8 @@ pub(super) fn render(width: usize, height: usize, settings: &RenderSettings) -> 
     if !settings.clutter || width == 0 || height == 0 {
         return out;
     }
-    let mut rng = StdRng::seed_from_u64(settings.seed ^ CLUTTER_STREAM);
+    let seed = settings.background_seed.unwrap_or(settings.seed);
+    let mut rng = StdRng::seed_from_u64(seed ^ CLUTTER_STREAM);
     // A horizon: brighter sky above, darker ground below, at a random height.
     let horizon = rng.random_range(0.2..0.6) * height as f64;
     let (sky, ground) = (rng.random_range(0.5..0.8), rng.random_range(0.15..0.35));
@@ -46,4 +47,28 @@ pub(super) fn render(width: usize, height: usize, settings: &RenderSettings) -> 
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The clutter follows `background_seed` when it is given, not the noise's `seed`: a fixed
+    /// camera sees one background while its noise changes.
+    #[test]
+    fn the_background_seed_fixes_the_clutter() {
+        let settings = |seed, background_seed| RenderSettings {
+            seed,
+            background_seed,
+            ..RenderSettings::outdoor(0)
+        };
+        let a = render(64, 48, &settings(1, Some(7)));
+        let b = render(64, 48, &settings(2, Some(7)));
+        let c = render(64, 48, &settings(2, Some(8)));
+        let d = render(64, 48, &settings(2, None));
+        let e = render(64, 48, &settings(1, None));
+        assert_eq!(a, b, "same background seed, other noise seed: same clutter");
+        assert_ne!(b, c, "another background seed: other clutter");
+        assert_ne!(d, e, "without one the clutter follows the seed, as before");
+    }
 }

@@ -67,6 +67,9 @@ pub struct RenderSettings {
     /// Draw a cluttered background (random shapes) instead of an even grey.
     pub clutter: bool,
     pub seed: u64,
+    /// The clutter's seed (None: `seed`). A camera that does not move sees the same background
+    /// in every frame: a simulator keeps this fixed while `seed` varies the sensor noise.
+    pub background_seed: Option<u64>,
 }
 
 impl Default for RenderSettings {
@@ -94,6 +97,7 @@ impl RenderSettings {
             jpeg_quality: None,
             clutter: false,
             seed: 0,
+            background_seed: None,
         }
     }
 
@@ -123,6 +127,7 @@ impl RenderSettings {
             jpeg_quality: Some(75),
             clutter: true,
             seed,
+            background_seed: None,
         }
     }
 
