@@ -151,7 +151,9 @@ fn calibrates_the_pin_and_the_teeth_from_rendered_frames_and_shots() {
         centre.x,
         right.z - left.z
     );
-    assert!(pin_error < 0.015, "pin {:.1} mm off", pin_error * 1e3);
+    // The reported 1σ is 1.4–2.0 mm per axis: 8 mm is about 4σ, tight enough to catch a
+    // frame or sign error (centimetres), loose enough for the rendered noise.
+    assert!(pin_error < 0.008, "pin {:.1} mm off", pin_error * 1e3);
     assert!(axis_error < 1.0, "axis {axis_error:.3}° off");
     assert!(
         (centre.x - TEETH_RADIUS).abs() < 0.015,
