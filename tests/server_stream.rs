@@ -5,129 +5,13 @@
 
 mod common;
 
+use common::server::*;
 use common::*;
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use futures_util::StreamExt;
 use nalgebra::{Isometry3, Point3};
-
-/// The server as a child process, killed when dropped, recording into its own folder.
-struct Server {
-    child: Child,
-    addr: SocketAddr,
-    sessions: tempfile::TempDir,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn start(args: &[&str]) -> Server {
-    let sessions = tempfile::tempdir().unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_digsight"))
-        .arg("serve")
-        .args(args)
-        .args(["--bind", "127.0.0.1:0", "--sessions"])
-        .arg(sessions.path())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("the binary starts");
-    let stdout = child.stdout.take().unwrap();
-    let mut line = String::new();
-    BufReader::new(stdout).read_line(&mut line).unwrap();
-    let addr = line
-        .trim()
-        .rsplit("http://")
-        .next()
-        .and_then(|a| a.parse().ok())
-        .unwrap_or_else(|| panic!("no address in {line:?}"));
-    Server {
-        child,
-        addr,
-        sessions,
-    }
-}
-
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .join(path)
-}
-
-/// One plain HTTP/1.1 request (a JSON body if any): (status code, body).
-fn request(addr: SocketAddr, method: &str, path: &str, json: Option<&str>) -> (u16, String) {
-    let mut s = TcpStream::connect(addr).unwrap();
-    let body = json.unwrap_or("");
-    let content = json.map_or(String::new(), |j| {
-        format!(
-            "Content-Type: application/json\r\nContent-Length: {}\r\n",
-            j.len()
-        )
-    });
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{content}Connection: close\r\n\r\n{body}"
-    )
-    .unwrap();
-    let mut response = String::new();
-    s.read_to_string(&mut response).unwrap();
-    let code = response[9..12].parse().unwrap();
-    (
-        code,
-        response.split("\r\n\r\n").nth(1).unwrap_or("").to_string(),
-    )
-}
-
-fn get(addr: SocketAddr, path: &str) -> (u16, String) {
-    request(addr, "GET", path, None)
-}
-
-fn post(addr: SocketAddr, path: &str, json: &str) -> (u16, String) {
-    request(addr, "POST", path, Some(json))
-}
-
-fn delete(addr: SocketAddr, path: &str) -> (u16, String) {
-    request(addr, "DELETE", path, None)
-}
-
-/// Messages of a WebSocket route (`/api/stream`, a replay) for at most `within`, until `done`
-/// says so.
-fn stream(
-    addr: SocketAddr,
-    path: &str,
-    within: Duration,
-    mut done: impl FnMut(&serde_json::Value, Instant) -> bool,
-) {
-    let runtime = tokio::runtime::Runtime::new().unwrap();
-    runtime.block_on(async {
-        let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}{path}"))
-            .await
-            .expect("the WebSocket opens");
-        let deadline = Instant::now() + within;
-        while Instant::now() < deadline {
-            let left = deadline - Instant::now();
-            let Ok(Some(Ok(message))) = tokio::time::timeout(left, ws.next()).await else {
-                break;
-            };
-            if let tokio_tungstenite::tungstenite::Message::Text(text) = message {
-                let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-                if done(&v, Instant::now()) {
-                    return;
-                }
-            }
-        }
-        panic!("the stream did not deliver what was expected within {within:?}");
-    });
-}
 
 #[test]
 fn serves_the_simulated_excavator_with_fixes_over_the_websocket() {
@@ -372,18 +256,7 @@ fn the_design_is_switched_only_to_a_listed_file() {
 #[test]
 fn every_run_is_recorded_replayable_exactly_and_safe_to_address() {
     let mut server = start(&["--config", repo("config/sim-site.toml").to_str().unwrap()]);
-    let mut guided = 0;
-    stream(
-        server.addr,
-        "/api/stream",
-        Duration::from_secs(60),
-        |fix, _| {
-            if fix["status"] != "no_fix" {
-                guided += 1;
-            }
-            guided >= 3
-        },
-    );
+    wait_for_guided_fixes(server.addr, 3);
     let (code, list) = get(server.addr, "/api/sessions");
     assert_eq!(code, 200);
     let list: serde_json::Value = serde_json::from_str(&list).unwrap();
@@ -428,4 +301,51 @@ fn every_run_is_recorded_replayable_exactly_and_safe_to_address() {
     println!("{out}{}", stderr(&run));
     assert!(run.status.success());
     assert!(out.contains("identical"), "{out}");
+}
+
+#[test]
+fn a_recorded_session_is_a_source_that_gives_the_same_numbers_again() {
+    let site = repo("config/sim-site.toml");
+    let mut recorded = start(&["--config", site.to_str().unwrap()]);
+    wait_for_guided_fixes(recorded.addr, 3);
+    recorded.child.kill().unwrap();
+    recorded.child.wait().unwrap();
+    let dir = session_dir(&recorded);
+    let fixes: std::collections::HashMap<u64, serde_json::Value> =
+        std::fs::read_to_string(dir.join("fixes.jsonl"))
+            .unwrap()
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .map(|f| (f["frame"].as_u64().unwrap(), f))
+            .collect();
+
+    // Its own configuration (from the session's copy), twice the recorded pace.
+    let source = format!("replay:{}", dir.display());
+    let replay = start(&["--source", &source, "--no-record", "--replay-speed", "2"]);
+    let mut matched = 0;
+    stream(
+        replay.addr,
+        "/api/stream",
+        Duration::from_secs(60),
+        |fix, _| {
+            if fix["status"] == "no_fix" && fix["teeth"].is_null() {
+                return false;
+            }
+            let frame = fix["frame"].as_u64().unwrap();
+            let Some(then) = fixes.get(&frame) else {
+                return false; // the kill took this frame's Fix line
+            };
+            for field in ["teeth", "cut_fill", "utilities", "status", "alarm"] {
+                assert_eq!(fix[field], then[field], "frame {frame}: {field}");
+            }
+            assert!(
+                fix["age_s"].as_f64().unwrap() < 0.9,
+                "live, not then: {fix}"
+            );
+            matched += 1;
+            matched >= 3
+        },
+    );
+    let (_, status) = get(replay.addr, "/api/status");
+    assert!(status.contains("replay of"), "{status}");
 }

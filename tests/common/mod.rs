@@ -1,6 +1,8 @@
 //! What every end-to-end test of the binary needs.
 #![allow(dead_code)]
 
+pub mod server;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

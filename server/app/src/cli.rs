@@ -41,6 +41,16 @@ pub enum Command {
     Serve(ServeArgs),
     /// Recorded sessions.
     Session(SessionArgs),
+    /// The V4L2 cameras on this machine: path, card, driver, and each one's formats and frame
+    /// sizes (what a site camera's `device` table may ask for).
+    Devices(DevicesArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DevicesArgs {
+    /// Print the list as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -57,6 +67,15 @@ pub enum SessionAction {
         /// The session's folder (`sessions/<id>`).
         dir: PathBuf,
     },
+    /// Write a whole session (inputs, Fixes, events, images, configuration, Rerun recording)
+    /// as one .tar.gz.
+    Export {
+        /// The session's folder (`sessions/<id>`).
+        dir: PathBuf,
+        /// The archive to write (written whole, then renamed into place).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -64,8 +83,11 @@ pub struct ServeArgs {
     /// Site configuration (default: config/sim-site.toml).
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Where frames come from: `sim` (the simulated excavator, rendered) or `frames:DIR` (a
-    /// frame folder played once at the sim rate). `v4l` and `replay:SESSION` are not built yet.
+    /// Where frames come from: `sim` (the simulated excavator, rendered), `frames:DIR` (a
+    /// frame folder played once at the sim rate) or `v4l` (the site's cameras on their V4L2
+    /// devices, paired by capture time) or `replay:SESSION` (a recorded session's detections
+    /// and readings at their recorded pace, through the estimator again; SESSION is a folder
+    /// or an id under --sessions; its own configuration unless --config is given).
     #[arg(long, default_value = "sim")]
     pub source: String,
     /// Address to listen on.
@@ -87,6 +109,13 @@ pub struct ServeArgs {
     /// Do not record.
     #[arg(long)]
     pub no_record: bool,
+    /// With `--source replay:SESSION`: the playback speed (1 = as recorded).
+    #[arg(long, default_value_t = 1.0)]
+    pub replay_speed: f64,
+    /// Stream to a Rerun viewer at this gRPC proxy address, e.g.
+    /// `rerun+http://127.0.0.1:9876/proxy` (overrides the site's `[rerun] connect`).
+    #[arg(long)]
+    pub rerun: Option<String>,
 }
 
 #[derive(Debug, Args)]

@@ -35,6 +35,10 @@ pub struct FrameResult {
     /// The guidance result (README "The Fix"), when the site has a `[bucket]`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fix: Option<Fix>,
+    /// T_world_node of every node the solve placed (cameras, markers, bodies): for the
+    /// visualiser, not part of the offline contract.
+    #[serde(skip)]
+    pub poses: Vec<(NodeId, nalgebra::Isometry3<f64>)>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -242,6 +246,7 @@ impl Estimator {
             unrefined,
             bucket_stroke_m: reading,
             fix: None,
+            poses: Vec::new(),
         };
         if observations.is_empty() {
             result.status = "no_markers_seen".into();
@@ -276,6 +281,10 @@ impl Estimator {
             })
             .collect();
         result.unobserved = solution.unobserved().iter().map(|&n| name(n)).collect();
+        result.poses = net
+            .nodes()
+            .filter_map(|(id, _)| Some((id, solution.estimate().pose(id)?)))
+            .collect();
         let origin = nalgebra::Point3::origin();
         for (body, id) in &self.layout.bodies {
             if let Some(report) = position_report(body, solution.estimate(), *id, &origin) {

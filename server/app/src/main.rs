@@ -17,6 +17,8 @@ mod site;
 mod site_calibration;
 mod studies;
 mod survey;
+mod v4l_source;
+mod visualiser;
 
 use std::process::ExitCode;
 
@@ -33,6 +35,7 @@ fn main() -> ExitCode {
         Some(cli::Command::Design(args)) => commands::design::run(&args),
         Some(cli::Command::Serve(args)) => commands::serve::run(&args),
         Some(cli::Command::Session(args)) => commands::session::run(&args),
+        Some(cli::Command::Devices(args)) => commands::devices::run(&args),
         None => commands::serve_default(),
     };
     match result {

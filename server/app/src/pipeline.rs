@@ -14,12 +14,16 @@ use image::GrayImage;
 use serde::Serialize;
 use tokio::sync::watch;
 
-use crate::estimation::Estimator;
+use crate::estimation::{CameraDetections, Estimator};
 use crate::frames::{FrameFolder, load_frame, read_sensors};
 use crate::potentiometer::PotentiometerInput;
 use crate::recorder::Recorder;
+use crate::recorder::records::FrameRecord;
+use crate::recorder::session::IMAGES_DIR;
+use crate::recorder::writer::JsonlReader;
 use crate::sim::SimSource;
 use crate::site::SiteConfig;
+use crate::visualiser::{TagOutline, VisualFrame, Visualiser};
 
 /// Seconds since the Unix epoch, now.
 pub fn now_s() -> f64 {
@@ -35,6 +39,9 @@ pub struct Captured {
     pub time: f64,
     pub images: Vec<Option<GrayImage>>,
     pub reading: Option<f64>,
+    /// What each camera saw, when the source already knows it (a replayed session): the
+    /// detector is then skipped, and `images` only serve the visualiser.
+    pub detections: Option<Vec<CameraDetections>>,
 }
 
 /// Where frames come from.
@@ -50,6 +57,17 @@ pub enum Source {
         frames: Vec<(u64, Vec<Option<PathBuf>>)>,
         readings: std::collections::BTreeMap<u64, f64>,
         rate_hz: f64,
+    },
+    /// Live cameras over V4L2, their frames paired by capture time.
+    V4l(Box<crate::v4l_source::V4lSource>),
+    /// A recorded session's inputs (what each camera saw, the readings) at their recorded
+    /// pace times `speed`, their capture times moved to now: the estimator runs again, with
+    /// this server's configuration, on what the cameras saw then.
+    Replay {
+        session: PathBuf,
+        inputs: Box<JsonlReader<FrameRecord>>,
+        cameras: Vec<String>,
+        speed: f64,
     },
 }
 
@@ -74,6 +92,10 @@ impl Source {
                 frames, rate_hz, ..
             } => {
                 format!("frames ({} frames at {rate_hz} Hz)", frames.len())
+            }
+            Source::V4l(v) => v.describe(),
+            Source::Replay { session, speed, .. } => {
+                format!("replay of {} at {speed}x", session.display())
             }
         }
     }
@@ -104,14 +126,23 @@ pub struct PipelineStatus {
     pub recorder_error: Option<String>,
     /// The session being recorded.
     pub session: Option<String>,
+    /// Frames the Rerun visualiser dropped because it was behind (None: no visualiser).
+    pub visualiser_dropped: Option<u64>,
     /// The live potentiometer input, if one replaces the source's readings.
     pub potentiometer: Option<crate::potentiometer::InputStatus>,
+    /// How live cameras' frames were paired (None: a source that delivers them together).
+    pub pairing: Option<crate::v4l_source::PairingStats>,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct CameraStatus {
     pub name: String,
     pub delivering: bool,
+    /// Why it is not delivering (a live camera's device error and when it retries).
+    pub reason: Option<String>,
+    /// Settings its device would not take; it still delivers.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
 /// What the server may ask of the estimator thread; applied before its next frame.
@@ -129,33 +160,73 @@ pub struct Published {
 
 /// A one-slot hand-over: `put` replaces what is there (counting it as dropped), `take` waits.
 struct Slot {
-    frame: Mutex<(Option<Captured>, bool)>,
+    state: Mutex<SlotState>,
     ready: Condvar,
+}
+
+#[derive(Default)]
+struct SlotState {
+    frame: Option<Captured>,
+    /// The source has delivered its last frame: take what is there, then end.
+    closed: bool,
+    /// The server is stopping: end now.
+    stopped: bool,
 }
 
 impl Slot {
     fn put(&self, c: Captured) -> bool {
-        let mut guard = self.frame.lock().expect("slot lock");
-        let dropped = guard.0.replace(c).is_some();
+        let mut guard = self.state.lock().expect("slot lock");
+        if guard.stopped {
+            return false;
+        }
+        let dropped = guard.frame.replace(c).is_some();
         self.ready.notify_one();
         dropped
     }
 
     fn close(&self) {
-        self.frame.lock().expect("slot lock").1 = true;
+        self.state.lock().expect("slot lock").closed = true;
         self.ready.notify_one();
     }
 
+    fn stop(&self) {
+        self.state.lock().expect("slot lock").stopped = true;
+        self.ready.notify_one();
+    }
+
+    fn stopped(&self) -> bool {
+        self.state.lock().expect("slot lock").stopped
+    }
+
     fn take(&self) -> Option<Captured> {
-        let mut guard = self.frame.lock().expect("slot lock");
+        let mut guard = self.state.lock().expect("slot lock");
         loop {
-            if let Some(c) = guard.0.take() {
+            if guard.stopped {
+                return None;
+            }
+            if let Some(c) = guard.frame.take() {
                 return Some(c);
             }
-            if guard.1 {
+            if guard.closed {
                 return None;
             }
             guard = self.ready.wait(guard).expect("slot lock");
+        }
+    }
+}
+
+/// Stops the estimator thread when the server stops, so that the session and the visualiser
+/// end cleanly (their last lines written, the `.rrd` flushed).
+pub struct Running {
+    slot: Arc<Slot>,
+    estimator: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Running {
+    pub fn stop(mut self) {
+        self.slot.stop();
+        if let Some(thread) = self.estimator.take() {
+            let _ = thread.join();
         }
     }
 }
@@ -177,15 +248,16 @@ impl Rate {
     }
 }
 
-/// Starts the pipeline's threads; they run until the process ends (or the source ends).
+/// Starts the pipeline's threads; they run until [`Running::stop`] (or the source ends).
 pub fn start(
     site: SiteConfig,
     source: Source,
     potentiometer: Option<PotentiometerInput>,
-    mut recorder: Option<Recorder>,
-) -> anyhow::Result<Published> {
+    recorder: Option<Recorder>,
+    visualiser: Option<Visualiser>,
+) -> anyhow::Result<(Published, Running)> {
     let cameras: Vec<String> = site.cameras.iter().map(|c| c.name.clone()).collect();
-    let mut estimator = Estimator::new(site).context("setting up the estimator")?;
+    let estimator = Estimator::new(site).context("setting up the estimator")?;
     let status = Arc::new(Mutex::new(PipelineStatus {
         session: recorder.as_ref().map(|r| r.id().to_string()),
         source: source.describe(),
@@ -195,13 +267,15 @@ pub fn start(
             .map(|name| CameraStatus {
                 name: name.clone(),
                 delivering: false,
+                reason: None,
+                warnings: Vec::new(),
             })
             .collect(),
         ..PipelineStatus::default()
     }));
     let (fix_tx, fix_rx) = watch::channel(None);
     let slot = Arc::new(Slot {
-        frame: Mutex::new((None, false)),
+        state: Mutex::new(SlotState::default()),
         ready: Condvar::new(),
     });
 
@@ -211,75 +285,160 @@ pub fn start(
         .name("capture".into())
         .spawn(move || capture_loop(source, potentiometer, &capture_slot, &capture_status))?;
 
-    let estimate_status = Arc::clone(&status);
     let (commands, inbox) = std::sync::mpsc::channel::<Command>();
-    std::thread::Builder::new()
+    let mut stage = EstimateStage {
+        estimator,
+        recorder,
+        visualiser,
+        status: Arc::clone(&status),
+        fix: fix_tx,
+        rate: Rate(Default::default()),
+    };
+    let estimate_slot = Arc::clone(&slot);
+    let estimator = std::thread::Builder::new()
         .name("estimate".into())
         .spawn(move || {
-            let mut rate = Rate(Default::default());
-            while let Some(c) = slot.take() {
+            while let Some(c) = estimate_slot.take() {
                 while let Ok(command) = inbox.try_recv() {
-                    match command {
-                        Command::SetDesign(design) => {
-                            if let Err(e) = estimator.set_design(*design) {
-                                estimate_status.lock().expect("status lock").state =
-                                    format!("failed: {e:#}");
-                            }
-                        }
-                    }
+                    stage.apply(command);
                 }
-                let started = Instant::now();
-                let result = estimate_and_record(&mut estimator, recorder.as_mut(), &c);
-                let estimate_ms = started.elapsed().as_secs_f64() * 1e3;
-                let mut s = estimate_status.lock().expect("status lock");
-                match result {
-                    Ok((fix, recording_error)) => {
-                        s.recorder_error = recording_error;
-                        if let Some(fix) = fix {
-                            s.last_fix_time = Some(fix.time);
-                            let _ = fix_tx.send(Some(Arc::new(fix)));
-                        }
-                    }
-                    Err(e) => s.state = format!("failed: frame {}: {e:#}", c.frame),
-                }
-                s.frames_estimated += 1;
-                s.estimate_ms = estimate_ms;
-                s.estimate_rate_hz = rate.tick();
-                s.latency_ms = (now_s() - c.time) * 1e3;
+                stage.frame(&c);
             }
-            if let Some(mut r) = recorder {
-                let _ = r.event("source_ended", "the frame source delivered its last frame");
-                let _ = r.stop();
-            }
+            stage.end(!estimate_slot.stopped());
         })?;
-    Ok(Published {
-        fix: fix_rx,
-        status,
-        commands,
-    })
+    Ok((
+        Published {
+            fix: fix_rx,
+            status,
+            commands,
+        },
+        Running {
+            slot,
+            estimator: Some(estimator),
+        },
+    ))
 }
 
-/// One frame through detection, the recorder (its inputs), the estimator and the recorder
-/// again (its Fix): the Fix, and what went wrong recording (recording never stops guidance).
-fn estimate_and_record(
-    estimator: &mut Estimator,
-    mut recorder: Option<&mut Recorder>,
-    c: &Captured,
-) -> anyhow::Result<(Option<Fix>, Option<String>)> {
-    let seen = estimator.detect_all(&c.images)?;
-    let mut recording_error = None;
-    if let Some(r) = recorder.as_deref_mut()
-        && let Err(e) = r.record_frame(c.frame, c.time, c.reading, &seen, Some(&c.images))
-    {
-        recording_error = Some(format!("{e:#}"));
+/// The estimator thread's state: one frame at a time through detection, the recorder, the
+/// estimator, the published Fix and the visualiser.
+struct EstimateStage {
+    estimator: Estimator,
+    recorder: Option<Recorder>,
+    visualiser: Option<Visualiser>,
+    status: Arc<Mutex<PipelineStatus>>,
+    fix: watch::Sender<Option<Arc<Fix>>>,
+    rate: Rate,
+}
+
+impl EstimateStage {
+    fn apply(&mut self, command: Command) {
+        match command {
+            Command::SetDesign(design) => {
+                let copy = self.visualiser.as_ref().map(|_| (*design).clone());
+                match self.estimator.set_design(*design) {
+                    Ok(()) => {
+                        if let (Some(v), Some(d)) = (&self.visualiser, copy) {
+                            v.design(d);
+                        }
+                    }
+                    Err(e) => {
+                        self.status.lock().expect("status lock").state = format!("failed: {e:#}")
+                    }
+                }
+            }
+        }
     }
-    let result = estimator.estimate_detections(c.frame, &seen, c.reading, c.time)?;
-    if let (Some(r), Some(fix)) = (recorder, &result.fix)
-        && let Err(e) = r.record_fix(fix)
-    {
-        recording_error = Some(format!("{e:#}"));
+
+    fn frame(&mut self, c: &Captured) {
+        let started = Instant::now();
+        let result = self.estimate_and_record(c);
+        let estimate_ms = started.elapsed().as_secs_f64() * 1e3;
+        let mut s = self.status.lock().expect("status lock");
+        match result {
+            Ok((fix, recording_error)) => {
+                s.recorder_error = recording_error;
+                if let Some(fix) = fix {
+                    s.last_fix_time = Some(fix.time);
+                    let _ = self.fix.send(Some(fix));
+                }
+            }
+            Err(e) => s.state = format!("failed: frame {}: {e:#}", c.frame),
+        }
+        s.frames_estimated += 1;
+        s.estimate_ms = estimate_ms;
+        s.estimate_rate_hz = self.rate.tick();
+        s.latency_ms = (now_s() - c.time) * 1e3;
+        s.visualiser_dropped = self.visualiser.as_ref().map(Visualiser::dropped);
     }
-    Ok((result.fix, recording_error))
+
+    /// One frame through detection, the recorder (its inputs), the estimator, the recorder
+    /// again (its Fix) and the visualiser: the Fix, and what went wrong recording (recording
+    /// never stops guidance).
+    fn estimate_and_record(
+        &mut self,
+        c: &Captured,
+    ) -> anyhow::Result<(Option<Arc<Fix>>, Option<String>)> {
+        let seen = match &c.detections {
+            Some(seen) => seen.clone(),
+            None => self.estimator.detect_all(&c.images)?,
+        };
+        let mut recording_error = None;
+        if let Some(r) = self.recorder.as_mut()
+            && let Err(e) = r.record_frame(c.frame, c.time, c.reading, &seen, Some(&c.images))
+        {
+            recording_error = Some(format!("{e:#}"));
+        }
+        let result = self
+            .estimator
+            .estimate_detections(c.frame, &seen, c.reading, c.time)?;
+        if let (Some(r), Some(fix)) = (self.recorder.as_mut(), &result.fix)
+            && let Err(e) = r.record_fix(fix)
+        {
+            recording_error = Some(format!("{e:#}"));
+        }
+        let fix = result.fix.map(Arc::new);
+        if let Some(v) = &self.visualiser {
+            v.frame(VisualFrame {
+                frame: c.frame,
+                time: c.time,
+                images: if v.wants_images(c.frame) {
+                    c.images.clone()
+                } else {
+                    Vec::new()
+                },
+                tags: seen
+                    .iter()
+                    .map(|s| s.as_ref().map(|(d, _)| outlines(d)))
+                    .collect(),
+                poses: result.poses,
+                rms_reprojection_px: result.rms_reprojection_px,
+                fix: fix.clone(),
+            });
+        }
+        Ok((fix, recording_error))
+    }
+
+    fn end(mut self, source_ended: bool) {
+        if let Some(r) = self.recorder.as_mut() {
+            if source_ended {
+                let _ = r.event("source_ended", "the frame source delivered its last frame");
+            }
+            let _ = r.stop();
+        }
+        if let Some(v) = self.visualiser.as_mut() {
+            v.stop();
+        }
+    }
+}
+
+fn outlines(detections: &[digsight_vision::Detection]) -> Vec<TagOutline> {
+    detections
+        .iter()
+        .map(|d| TagOutline {
+            label: format!("{}:{}", d.family, d.id),
+            corners: d.corners,
+        })
+        .collect()
 }
 
 fn capture_loop(
@@ -296,8 +455,11 @@ fn capture_loop(
         }
         let mut s = status.lock().expect("status lock");
         s.potentiometer = potentiometer.as_ref().map(PotentiometerInput::status);
-        for (camera, image) in s.cameras.iter_mut().zip(&c.images) {
-            camera.delivering = image.is_some();
+        for (i, camera) in s.cameras.iter_mut().enumerate() {
+            camera.delivering = match &c.detections {
+                Some(seen) => seen.get(i).is_some_and(Option::is_some),
+                None => c.images.get(i).is_some_and(Option::is_some),
+            };
         }
         s.frames_captured += 1;
         s.capture_ms = capture_ms;
@@ -324,6 +486,7 @@ fn capture_loop(
                             time: now_s(),
                             images: f.images,
                             reading: Some(f.reading),
+                            detections: None,
                         },
                         started.elapsed().as_secs_f64() * 1e3,
                     ),
@@ -350,6 +513,7 @@ fn capture_loop(
                             time: now_s(),
                             images,
                             reading: readings.get(&n).copied(),
+                            detections: None,
                         },
                         started.elapsed().as_secs_f64() * 1e3,
                     ),
@@ -360,5 +524,56 @@ fn capture_loop(
             status.lock().expect("status lock").state = "ended".into();
             slot.close();
         }
+        Source::V4l(cameras) => {
+            if let Err(e) = cameras.run(&mut publish, status) {
+                fail(e);
+            }
+        }
+        Source::Replay {
+            session,
+            inputs,
+            cameras,
+            speed,
+        } => {
+            let started = (Instant::now(), now_s());
+            let mut first = None;
+            for record in *inputs {
+                let first = *first.get_or_insert(record.time);
+                let offset = ((record.time - first) / speed).max(0.0);
+                let due = started.0 + Duration::from_secs_f64(offset);
+                std::thread::sleep(due.saturating_duration_since(Instant::now()));
+                let loading = Instant::now();
+                publish(
+                    Captured {
+                        frame: record.frame,
+                        time: started.1 + offset,
+                        images: recorded_images(&session, &cameras, record.frame),
+                        reading: record.reading,
+                        detections: Some(record.detections()),
+                    },
+                    loading.elapsed().as_secs_f64() * 1e3,
+                );
+            }
+            status.lock().expect("status lock").state = "ended".into();
+            slot.close();
+        }
     }
+}
+
+/// The images a session kept of a frame (every Nth), for the visualiser.
+fn recorded_images(
+    session: &std::path::Path,
+    cameras: &[String],
+    frame: u64,
+) -> Vec<Option<GrayImage>> {
+    cameras
+        .iter()
+        .map(|c| {
+            let path = session
+                .join(IMAGES_DIR)
+                .join(c)
+                .join(format!("{frame:06}.jpg"));
+            image::open(path).ok().map(|i| i.to_luma8())
+        })
+        .collect()
 }

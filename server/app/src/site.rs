@@ -46,6 +46,9 @@ pub struct SiteConfig {
     /// The onboard server.
     #[serde(default)]
     pub server: ServerConfig,
+    /// The Rerun visualiser.
+    #[serde(default)]
+    pub rerun: RerunConfig,
     /// Where the file was read from, for messages.
     #[serde(skip)]
     pub path: PathBuf,
@@ -200,6 +203,9 @@ pub struct CameraConfig {
     /// 1σ of the pose as a calibration: held exact, its uncertainty added to the result.
     #[serde(default)]
     pub calibration_sigma: Option<PoseSigma>,
+    /// The V4L2 device delivering its frames (`--source v4l`).
+    #[serde(default)]
+    pub device: Option<crate::v4l_source::DeviceConfig>,
 }
 
 /// 1σ of each intrinsic parameter, independent; absent ones are exact.
@@ -291,6 +297,10 @@ pub struct ServerConfig {
     pub sim_rate_hz: f64,
     /// The simulator's seed (the same seed renders the same frames).
     pub sim_seed: u64,
+    /// Live cameras' frames are paired when their capture times are this close (ms).
+    pub pairing_tolerance_ms: f64,
+    /// A live camera without a frame for this long is down (ms).
+    pub camera_timeout_ms: f64,
 }
 
 impl Default for ServerConfig {
@@ -299,6 +309,31 @@ impl Default for ServerConfig {
             max_fix_age_ms: 250.0,
             sim_rate_hz: 5.0,
             sim_seed: 1,
+            pairing_tolerance_ms: 15.0,
+            camera_timeout_ms: 500.0,
+        }
+    }
+}
+
+/// The Rerun visualiser: a live stream to a viewer and an `.rrd` in each recorded session.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RerunConfig {
+    /// A viewer's gRPC proxy to stream to, `rerun+http://HOST:9876/proxy` (a viewer started
+    /// with `rerun`); absent: no live stream. `digsight serve --rerun` overrides it.
+    pub connect: Option<String>,
+    /// Write `recording.rrd` into each recorded session.
+    pub record: bool,
+    /// Log the camera images of every Nth frame (0: none).
+    pub image_every_n_frames: u64,
+}
+
+impl Default for RerunConfig {
+    fn default() -> Self {
+        RerunConfig {
+            connect: None,
+            record: true,
+            image_every_n_frames: 10,
         }
     }
 }
@@ -591,6 +626,10 @@ impl SiteConfig {
                 }
             }
             self.check_sigmas(&at, c.pose_sigma.as_ref(), c.calibration_sigma.as_ref())?;
+            if let Some(d) = &c.device {
+                d.validate()
+                    .map_err(|(field, m)| self.fail(at(&format!("device.{field}")), m))?;
+            }
         }
         let mut tags: BTreeMap<(TagFamily, u32), &str> = BTreeMap::new();
         for (i, m) in self.markers.iter().enumerate() {
@@ -666,6 +705,18 @@ impl SiteConfig {
         }
         if !(sv.sim_rate_hz.is_finite() && sv.sim_rate_hz > 0.0 && sv.sim_rate_hz <= 60.0) {
             return Err(self.fail("server.sim_rate_hz".into(), "expected a rate in (0, 60] Hz"));
+        }
+        if !(sv.pairing_tolerance_ms.is_finite() && sv.pairing_tolerance_ms > 0.0) {
+            return Err(self.fail(
+                "server.pairing_tolerance_ms".into(),
+                "expected a positive number of ms",
+            ));
+        }
+        if !(sv.camera_timeout_ms.is_finite() && sv.camera_timeout_ms >= sv.pairing_tolerance_ms) {
+            return Err(self.fail(
+                "server.camera_timeout_ms".into(),
+                "expected a number of ms no less than server.pairing_tolerance_ms",
+            ));
         }
         if let Some(g) = &self.guidance {
             let positive = [

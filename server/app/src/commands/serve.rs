@@ -10,13 +10,17 @@ use digsight_guidance::design::Design;
 use digsight_guidance::utilities::UtilityMap;
 
 use crate::cli::ServeArgs;
+use crate::layout::Layout;
 use crate::pipeline::{self, Source};
 use crate::potentiometer::PotentiometerInput;
-use crate::recorder::{Recorder, RecorderSettings, SessionStore};
+use crate::recorder::session::{CONFIG_DIR, INPUTS_FILE, SessionMeta};
+use crate::recorder::writer::JsonlReader;
+use crate::recorder::{Recorder, RecorderSettings, SessionStore, validate_id};
 use crate::server::design::{ActiveDesign, drawing};
 use crate::server::{self, AppState};
 use crate::sim::SimSource;
 use crate::site::SiteConfig;
+use crate::visualiser::{Scene, Visualiser, VisualiserSettings};
 
 /// The sample site `cargo run --release` serves, found from the working directory (the
 /// checkout) or else beside the sources the binary was built from.
@@ -37,7 +41,17 @@ fn default_web() -> PathBuf {
 }
 
 pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
-    let config = args.config.clone().unwrap_or_else(default_config);
+    let replay = args
+        .source
+        .strip_prefix("replay:")
+        .map(|session| replayed_session(session, &args.sessions))
+        .transpose()?;
+    // A replay runs with the configuration it was recorded with, unless told otherwise.
+    let config = match (&args.config, &replay) {
+        (Some(config), _) => config.clone(),
+        (None, Some((dir, meta))) => dir.join(CONFIG_DIR).join(&meta.site_file),
+        (None, None) => default_config(),
+    };
     let site = SiteConfig::load(&config)?;
     for w in &site.resolved.warnings {
         eprintln!("warning: {w}");
@@ -55,13 +69,16 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         s if s.starts_with("frames:") => {
             Source::folder(Path::new(&s["frames:".len()..]), &cameras, rate)?
         }
-        s if s == "v4l" || s.starts_with("replay:") => {
-            bail!("--source {s}: not built yet (issue 6); available: sim, frames:DIR")
+        "v4l" => Source::V4l(Box::new(crate::v4l_source::V4lSource::from_site(&site)?)),
+        s if s.starts_with("replay:") => {
+            let (dir, meta) = replay.clone().expect("parsed above");
+            replay_source(dir, &meta, &cameras, &config, args.replay_speed)?
         }
-        s => bail!("--source {s:?}: expected sim or frames:DIR"),
+        s => bail!("--source {s:?}: expected sim, frames:DIR, v4l or replay:SESSION"),
     };
-    let design = active_design(&site)?;
-    let utilities = drawing_of_utilities(&site)?;
+    let (design, loaded_design) = active_design(&site)?;
+    let utility_map = utilities_of(&site)?;
+    let utilities = serde_json::to_value(utility_map.polylines())?;
     let max_fix_age = Duration::from_secs_f64(site.server.max_fix_age_ms / 1e3);
     if !(args.pairing_tolerance.is_finite() && args.pairing_tolerance > 0.0) {
         bail!("--pairing-tolerance must be a positive number of seconds");
@@ -83,7 +100,14 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         .with_context(|| format!("--sessions {}: cannot record", args.sessions.display()))?;
         (Some(recorder), Some(SessionStore::new(&args.sessions)))
     };
-    let published = pipeline::start(site, source, potentiometer, recorder)?;
+    let visualiser = start_visualiser(
+        &site,
+        args.rerun.as_ref().or(site.rerun.connect.as_ref()),
+        recorder.as_ref().map(Recorder::dir),
+        loaded_design,
+        &utility_map,
+    )?;
+    let (published, running) = pipeline::start(site, source, potentiometer, recorder, visualiser)?;
     let state = AppState {
         published,
         max_fix_age,
@@ -97,11 +121,94 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         .enable_all()
         .build()
         .context("starting the async runtime")?;
-    runtime.block_on(server::serve(
+    let served = runtime.block_on(server::serve(
         state,
         args.bind,
         args.web.clone().unwrap_or_else(default_web),
-    ))
+    ));
+    running.stop();
+    served
+}
+
+/// The Rerun visualiser, if there is anywhere to send it: a viewer, or the session's
+/// `recording.rrd`.
+fn start_visualiser(
+    site: &SiteConfig,
+    connect: Option<&String>,
+    session: Option<&Path>,
+    design: Option<Design>,
+    utilities: &UtilityMap,
+) -> anyhow::Result<Option<Visualiser>> {
+    let rrd = session
+        .filter(|_| site.rerun.record)
+        .map(|dir| dir.join(crate::recorder::RRD_FILE));
+    if connect.is_none() && rrd.is_none() {
+        return Ok(None);
+    }
+    let layout = Layout::build(site)?;
+    let stick = site
+        .bucket
+        .as_ref()
+        .and_then(|b| layout.network.find(&b.body).ok());
+    let scene = Scene::new(
+        &layout.network,
+        &layout.cameras,
+        stick,
+        design,
+        utilities.polylines(),
+    );
+    let settings = VisualiserSettings {
+        connect: connect.cloned(),
+        rrd,
+        image_every_n_frames: site.rerun.image_every_n_frames,
+    };
+    let visualiser = Visualiser::start(scene, &settings)
+        .with_context(|| format!("{}: [rerun]", site.path.display()))?;
+    eprintln!("digsight: Rerun recording to {}", visualiser.sinks());
+    Ok(Some(visualiser))
+}
+
+/// A session to replay: a folder, or the id of one under `--sessions`.
+fn replayed_session(session: &str, sessions: &Path) -> anyhow::Result<(PathBuf, SessionMeta)> {
+    let dir = if Path::new(session).is_dir() {
+        PathBuf::from(session)
+    } else {
+        validate_id(session).with_context(|| {
+            format!("--source replay:{session}: neither a session folder nor a session id")
+        })?;
+        sessions.join(session)
+    };
+    let meta = SessionMeta::read(&dir)
+        .with_context(|| format!("--source replay:{session}: {}", dir.display()))?;
+    Ok((dir, meta))
+}
+
+fn replay_source(
+    dir: PathBuf,
+    meta: &SessionMeta,
+    cameras: &[String],
+    config: &Path,
+    speed: f64,
+) -> anyhow::Result<Source> {
+    if meta.cameras != cameras {
+        bail!(
+            "--source replay:{}: the session's cameras {:?} are not {}'s {:?}",
+            dir.display(),
+            meta.cameras,
+            config.display(),
+            cameras
+        );
+    }
+    if !(speed.is_finite() && speed > 0.0 && speed <= 100.0) {
+        bail!("--replay-speed must be in (0, 100]");
+    }
+    let inputs = JsonlReader::open(&dir.join(INPUTS_FILE))?;
+    Ok(Source::Replay {
+        session: dir,
+        inputs: Box::new(inputs),
+        cameras: cameras.to_vec(),
+        speed,
+    })
 }
 
 fn relative(site: &SiteConfig, file: &Path) -> PathBuf {
@@ -110,28 +217,30 @@ fn relative(site: &SiteConfig, file: &Path) -> PathBuf {
         .map_or_else(|| file.to_owned(), |dir| dir.join(file))
 }
 
-/// The site's design as the views draw it, and the folder `/api/designs` lists.
-fn active_design(site: &SiteConfig) -> anyhow::Result<ActiveDesign> {
+/// The site's design as the views draw it, the folder `/api/designs` lists, and the design.
+fn active_design(site: &SiteConfig) -> anyhow::Result<(ActiveDesign, Option<Design>)> {
     let Some(path) = site.guidance.as_ref().and_then(|g| g.design.as_ref()) else {
-        return Ok(ActiveDesign {
+        let none = ActiveDesign {
             folder: None,
             file: None,
             drawing: serde_json::Value::Null,
-        });
+        };
+        return Ok((none, None));
     };
     let path = relative(site, path);
     let design = Design::load(&path)?;
-    Ok(ActiveDesign {
+    let active = ActiveDesign {
         folder: path.parent().map(Path::to_path_buf),
         file: path.file_name().and_then(|n| n.to_str()).map(str::to_owned),
         drawing: drawing(&design),
-    })
+    };
+    Ok((active, Some(design)))
 }
 
-fn drawing_of_utilities(site: &SiteConfig) -> anyhow::Result<serde_json::Value> {
+fn utilities_of(site: &SiteConfig) -> anyhow::Result<UtilityMap> {
     let mut map = UtilityMap::default();
     for u in site.guidance.iter().flat_map(|g| &g.utilities) {
         map.merge(UtilityMap::load(relative(site, u))?);
     }
-    Ok(serde_json::to_value(map.polylines())?)
+    Ok(map)
 }

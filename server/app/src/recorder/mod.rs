@@ -17,11 +17,13 @@
 //! | `fixes.jsonl` | one Fix per line, its README JSON form |
 //! | `events.jsonl` | [`records::EventRecord`]s: `start`, `stop`, `camera_down`/`camera_up`, `alarm`, `budget`, and the caller's |
 //! | `images/<camera>/<frame>.jpg` | grey JPEG of every Nth frame (a frame folder: `digsight estimate` reads it) |
+//! | `recording.rrd` | the Rerun recording of the run (`crate::visualiser`), when `[rerun] record` |
 
 // A few accessors (a session's folder and metadata, a reader's issues) serve the tests and the
 // review views to come (issue 7).
 #![allow(dead_code)]
 
+pub mod export;
 pub mod recording;
 pub mod records;
 pub mod replay;
@@ -29,10 +31,14 @@ pub mod session;
 pub mod store;
 pub mod writer;
 
+pub use export::export_tar_gz;
 pub use recording::{Recorder, RecorderSettings};
 pub use replay::{replay, replay_fixes};
 pub use session::validate_id;
 pub use store::SessionStore;
+
+/// The session's Rerun recording, written by the visualiser.
+pub const RRD_FILE: &str = "recording.rrd";
 
 #[cfg(test)]
 mod tests {

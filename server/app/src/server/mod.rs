@@ -56,6 +56,8 @@ pub fn router(state: AppState, web: PathBuf) -> Router {
             get(sessions::info).delete(sessions::delete),
         )
         .route("/api/sessions/{id}/as-built.csv", get(sessions::as_built))
+        .route("/api/sessions/{id}/recording.rrd", get(sessions::rrd))
+        .route("/api/sessions/{id}/export.tar.gz", get(sessions::export))
         .route("/api/sessions/{id}/replay", get(sessions::replay))
         .route("/metrics", get(metrics::metrics))
         .layer(SetResponseHeaderLayer::overriding(
@@ -81,12 +83,39 @@ pub async fn serve(state: AppState, bind: SocketAddr, web: PathBuf) -> anyhow::R
         .with_context(|| format!("cannot listen on {bind}"))?;
     let addr = listener.local_addr()?;
     println!("digsight: serving on http://{addr}");
-    axum::serve(listener, router(state, web))
-        .with_graceful_shutdown(async {
-            let _ = tokio::signal::ctrl_c().await;
-        })
-        .await
-        .context("the server stopped")
+    let (stopping, mut stopped) = tokio::sync::watch::channel(false);
+    let server = axum::serve(listener, router(state, web)).with_graceful_shutdown(async move {
+        stop_signal().await;
+        let _ = stopping.send(true);
+    });
+    // Open WebSockets would hold a graceful shutdown forever: they get a moment, no more.
+    let grace = async move {
+        let _ = stopped.wait_for(|s| *s).await;
+        tokio::time::sleep(SHUTDOWN_GRACE).await;
+    };
+    tokio::select! {
+        served = server => served.context("the server stopped"),
+        () = grace => Ok(()),
+    }
+}
+
+/// How long open connections get to finish once the server is told to stop.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+
+/// Ctrl-C, or SIGTERM (what a service manager sends to stop the server).
+async fn stop_signal() {
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        () = terminate => {}
+    }
 }
 
 async fn health(State(state): State<AppState>) -> impl IntoResponse {

@@ -1,6 +1,8 @@
 //! The session routes: `GET /api/sessions` (newest first), `GET /api/sessions/{id}` (its
 //! metadata), `GET /api/sessions/{id}/as-built.csv` (the as-built points), `DELETE
-//! /api/sessions/{id}` (an operator action; never the running session) and WebSocket
+//! /api/sessions/{id}` (an operator action; never the running session), `GET
+//! /api/sessions/{id}/recording.rrd` (the Rerun recording), `GET
+//! /api/sessions/{id}/export.tar.gz` (the whole session) and WebSocket
 //! `/api/sessions/{id}/replay?speed=S&from=T` (the recorded Fixes paced by their capture times,
 //! from T seconds into the session). Every id is checked against the session-id grammar before
 //! any path is formed, so no request reaches outside the sessions folder.
@@ -15,7 +17,7 @@ use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 
 use super::AppState;
-use crate::recorder::{SessionStore, replay_fixes, validate_id};
+use crate::recorder::{RRD_FILE, SessionStore, export_tar_gz, replay_fixes, validate_id};
 
 fn refuse(code: StatusCode, message: String) -> Response {
     (code, Json(serde_json::json!({ "error": message }))).into_response()
@@ -72,6 +74,94 @@ pub async fn as_built(State(state): State<AppState>, Path(id): Path<String>) -> 
         )
             .into_response(),
         Err(e) => refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+    }
+}
+
+/// The session's Rerun recording, streamed from disk (range requests work: a big file can
+/// be resumed).
+pub async fn rrd(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    request: axum::extract::Request,
+) -> Response {
+    let store = match checked(&state, &id) {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
+    let path = match store.dir(&id) {
+        Ok(d) => d.join(RRD_FILE),
+        Err(e) => return refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+    };
+    if !path.is_file() {
+        return refuse(
+            StatusCode::NOT_FOUND,
+            format!("session {id} has no Rerun recording"),
+        );
+    }
+    match tower_http::services::ServeFile::new(&path)
+        .try_call(request)
+        .await
+    {
+        Ok(mut response) => {
+            if let Ok(value) = format!("attachment; filename=\"{id}.rrd\"").parse() {
+                response
+                    .headers_mut()
+                    .insert(header::CONTENT_DISPOSITION, value);
+            }
+            response.into_response()
+        }
+        Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    }
+}
+
+/// The whole session as one `.tar.gz`, produced on a blocking thread as it is sent.
+pub async fn export(State(state): State<AppState>, Path(id): Path<String>) -> Response {
+    let store = match checked(&state, &id) {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
+    let dir = match store.dir(&id) {
+        Ok(d) => d,
+        Err(e) => return refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+    };
+    let (tx, rx) = tokio::sync::mpsc::channel::<std::io::Result<axum::body::Bytes>>(8);
+    let name = id.clone();
+    tokio::task::spawn_blocking(move || {
+        let mut out = ChannelWriter(tx.clone());
+        if let Err(e) = export_tar_gz(&dir, &name, &mut out) {
+            // The client sees a broken download rather than a truncated archive passed as whole.
+            let _ = tx.blocking_send(Err(std::io::Error::other(format!("{e:#}"))));
+        }
+    });
+    let body = futures_util::stream::unfold(rx, |mut rx| async move {
+        rx.recv().await.map(|chunk| (chunk, rx))
+    });
+    (
+        [
+            (header::CONTENT_TYPE, "application/gzip".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}.tar.gz\""),
+            ),
+        ],
+        axum::body::Body::from_stream(body),
+    )
+        .into_response()
+}
+
+/// `Write` into the response body's channel.
+struct ChannelWriter(tokio::sync::mpsc::Sender<std::io::Result<axum::body::Bytes>>);
+
+impl std::io::Write for ChannelWriter {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0
+            .blocking_send(Ok(axum::body::Bytes::copy_from_slice(buf)))
+            .map_err(|_| std::io::Error::new(std::io::ErrorKind::BrokenPipe, "client gone"))?;
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
     }
 }
 

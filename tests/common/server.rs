@@ -1,0 +1,188 @@
+//! The onboard server as a child process, and plain HTTP and WebSocket clients for it.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use futures_util::StreamExt;
+
+/// The server as a child process, killed when dropped, recording into its own folder.
+pub struct Server {
+    pub child: Child,
+    pub addr: SocketAddr,
+    pub sessions: tempfile::TempDir,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+pub fn start(args: &[&str]) -> Server {
+    let sessions = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_digsight"))
+        .arg("serve")
+        .args(args)
+        .args(["--bind", "127.0.0.1:0", "--sessions"])
+        .arg(sessions.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("the binary starts");
+    let stdout = child.stdout.take().unwrap();
+    let mut line = String::new();
+    BufReader::new(stdout).read_line(&mut line).unwrap();
+    let addr = line
+        .trim()
+        .rsplit("http://")
+        .next()
+        .and_then(|a| a.parse().ok())
+        .unwrap_or_else(|| panic!("no address in {line:?}"));
+    Server {
+        child,
+        addr,
+        sessions,
+    }
+}
+
+pub fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(path)
+}
+
+/// One plain HTTP/1.1 request (a JSON body if any): (status code, body).
+pub fn request(addr: SocketAddr, method: &str, path: &str, json: Option<&str>) -> (u16, String) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    let body = json.unwrap_or("");
+    let content = json.map_or(String::new(), |j| {
+        format!(
+            "Content-Type: application/json\r\nContent-Length: {}\r\n",
+            j.len()
+        )
+    });
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{content}Connection: close\r\n\r\n{body}"
+    )
+    .unwrap();
+    let mut response = Vec::new();
+    s.read_to_end(&mut response).unwrap();
+    let (code, body) = split_response(&response);
+    (code, String::from_utf8_lossy(body).into_owned())
+}
+
+/// (status code, body) of a raw HTTP/1.1 response.
+fn split_response(response: &[u8]) -> (u16, &[u8]) {
+    let code = std::str::from_utf8(&response[9..12])
+        .unwrap()
+        .parse()
+        .unwrap();
+    let body = response
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .map_or(&[][..], |i| &response[i + 4..]);
+    (code, body)
+}
+
+/// A GET whose body is bytes (a download).
+pub fn get_bytes(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut response = Vec::new();
+    s.read_to_end(&mut response).unwrap();
+    let (code, body) = split_response(&response);
+    let head = String::from_utf8_lossy(&response[..response.len() - body.len()]).to_lowercase();
+    if head.contains("transfer-encoding: chunked") {
+        return (code, dechunk(body));
+    }
+    (code, body.to_vec())
+}
+
+/// The payload of a chunked HTTP/1.1 body.
+fn dechunk(mut body: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let line_end = body
+            .windows(2)
+            .position(|w| w == b"\r\n")
+            .expect("a chunk size line");
+        let size_text = std::str::from_utf8(&body[..line_end]).unwrap();
+        let size = usize::from_str_radix(size_text.split(';').next().unwrap().trim(), 16).unwrap();
+        if size == 0 {
+            return out;
+        }
+        let start = line_end + 2;
+        out.extend_from_slice(&body[start..start + size]);
+        body = &body[start + size + 2..];
+    }
+}
+
+pub fn get(addr: SocketAddr, path: &str) -> (u16, String) {
+    request(addr, "GET", path, None)
+}
+
+pub fn post(addr: SocketAddr, path: &str, json: &str) -> (u16, String) {
+    request(addr, "POST", path, Some(json))
+}
+
+pub fn delete(addr: SocketAddr, path: &str) -> (u16, String) {
+    request(addr, "DELETE", path, None)
+}
+
+/// Messages of a WebSocket route (`/api/stream`, a replay) for at most `within`, until `done`
+/// says so.
+pub fn stream(
+    addr: SocketAddr,
+    path: &str,
+    within: Duration,
+    mut done: impl FnMut(&serde_json::Value, Instant) -> bool,
+) {
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    runtime.block_on(async {
+        let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}{path}"))
+            .await
+            .expect("the WebSocket opens");
+        let deadline = Instant::now() + within;
+        while Instant::now() < deadline {
+            let left = deadline - Instant::now();
+            let Ok(Some(Ok(message))) = tokio::time::timeout(left, ws.next()).await else {
+                break;
+            };
+            if let tokio_tungstenite::tungstenite::Message::Text(text) = message {
+                let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+                if done(&v, Instant::now()) {
+                    return;
+                }
+            }
+        }
+        panic!("the stream did not deliver what was expected within {within:?}");
+    });
+}
+
+/// Waits (at most a minute) until the server's stream has delivered `n` Fixes with teeth.
+pub fn wait_for_guided_fixes(addr: SocketAddr, n: usize) {
+    let mut guided = 0;
+    stream(addr, "/api/stream", Duration::from_secs(60), |fix, _| {
+        guided += usize::from(fix["status"] != "no_fix");
+        guided >= n
+    });
+}
+
+/// The folder of the one session a server recorded (the server may be gone).
+pub fn session_dir(server: &Server) -> PathBuf {
+    std::fs::read_dir(server.sessions.path())
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.is_dir())
+        .expect("a session folder")
+}
