@@ -349,3 +349,163 @@ fn a_recorded_session_is_a_source_that_gives_the_same_numbers_again() {
     let (_, status) = get(replay.addr, "/api/status");
     assert!(status.contains("replay of"), "{status}");
 }
+
+/// The simulator's truth for its first `frames` frames (`digsight sim render`: the same seed
+/// and rate render the same frames as the live simulator), by frame number.
+fn sim_truth(frames: u64, rate: &str) -> std::collections::HashMap<u64, serde_json::Value> {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("frames");
+    let rendered = digsight(&[
+        "sim",
+        "render",
+        "--frames",
+        &frames.to_string(),
+        "--rate",
+        rate,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(rendered.status.success(), "{}", stderr(&rendered));
+    std::fs::read_to_string(out.join("truth.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .map(|t| (t["frame"].as_u64().unwrap(), t))
+        .collect()
+}
+
+#[test]
+fn simulated_fixes_arrive_at_its_rate_within_3_sigma_of_its_truth() {
+    let site = repo("config/sim-site.toml");
+    // 1 Hz: rendering two frames takes up to half a second when the tests share the cores.
+    let server = start(&["--config", site.to_str().unwrap(), "--rate", "1"]);
+    let mut fixes: Vec<(Instant, serde_json::Value)> = Vec::new();
+    stream(
+        server.addr,
+        "/api/stream",
+        Duration::from_secs(60),
+        |fix, at| {
+            if !fix["teeth"].is_null() {
+                fixes.push((at, fix.clone()));
+            }
+            fixes.len() >= 6
+        },
+    );
+    let span = fixes.last().unwrap().0 - fixes[0].0;
+    let rate = (fixes.len() - 1) as f64 / span.as_secs_f64();
+    assert!(
+        (rate - 1.0).abs() < 0.15,
+        "{rate:.2} Fixes/s from a 1 Hz simulator"
+    );
+    let last = fixes
+        .iter()
+        .map(|(_, f)| f["frame"].as_u64().unwrap())
+        .max()
+        .unwrap();
+    let truth = sim_truth(last + 1, "1");
+    let mut worst: f64 = 0.0;
+    for (_, fix) in &fixes {
+        assert_eq!(fix["status"], "ok", "{fix}");
+        let t = &truth[&fix["frame"].as_u64().unwrap()];
+        for c in fix["cut_fill"].as_array().unwrap() {
+            let k = match c["tooth"].as_str().unwrap() {
+                "left" => 0,
+                "centre" => 1,
+                _ => 2,
+            };
+            let error = c["delta_m"].as_f64().unwrap() - t["cut_fill"][k].as_f64().unwrap();
+            let z = error.abs() / c["sigma_m"].as_f64().unwrap();
+            assert!(
+                z < 3.0,
+                "frame {}: {c} vs truth {}: {z:.2}σ",
+                fix["frame"],
+                t["cut_fill"][k]
+            );
+            worst = worst.max(z);
+        }
+    }
+    println!(
+        "{} Fixes at {rate:.2}/s; worst cut/fill error {worst:.2}σ of the simulator's truth",
+        fixes.len()
+    );
+}
+
+#[test]
+fn when_the_stick_marker_is_covered_no_fix_follows_within_300_ms_and_guidance_returns() {
+    let dir = tempfile::tempdir().unwrap();
+    let site = site_with_default_limit(dir.path());
+    // The simulator covers the stick marker from 1.5 s to 2.5 s of its time (frames 15–24 at
+    // 10 Hz); rendered once, then served at the real 10 Hz.
+    let mut text = std::fs::read_to_string(&site).unwrap();
+    text.push_str(
+        "\n[[server.sim_occlusions]]\nmarker = \"stick-marker\"\nfrom_s = 1.5\nto_s = 2.5\n",
+    );
+    std::fs::write(&site, text).unwrap();
+    let frames = dir.path().join("frames");
+    let rendered = digsight(&[
+        "sim",
+        "render",
+        "--config",
+        site.to_str().unwrap(),
+        "--frames",
+        "30",
+        "--rate",
+        "10",
+        "--format",
+        "pgm",
+        "--out",
+        frames.to_str().unwrap(),
+    ]);
+    assert!(rendered.status.success(), "{}", stderr(&rendered));
+    let source = format!("frames:{}", frames.display());
+    let server = start(&[
+        "--config",
+        site.to_str().unwrap(),
+        "--source",
+        &source,
+        "--rate",
+        "10",
+    ]);
+    let mut last_visible: Option<(u64, Instant)> = None;
+    let mut covered_at: Option<Instant> = None;
+    let mut reasons = Vec::new();
+    stream(
+        server.addr,
+        "/api/stream",
+        Duration::from_secs(60),
+        |fix, at| {
+            let frame = fix["frame"].as_u64().unwrap_or(0);
+            let guided = !fix["teeth"].is_null();
+            match (covered_at, guided) {
+                (None, true) if frame < 15 => last_visible = Some((frame, at)),
+                (None, false) if last_visible.is_some_and(|(f, _)| f >= 10) => {
+                    covered_at = Some(at);
+                    reasons.push(fix["reasons"][0]["code"].as_str().unwrap().to_string());
+                }
+                (Some(_), false) => {
+                    reasons.push(fix["reasons"][0]["code"].as_str().unwrap().to_string());
+                }
+                (Some(_), true) => {
+                    assert!(
+                        frame >= 25,
+                        "guidance before the marker is uncovered: {fix}"
+                    );
+                    return true; // it came back by itself
+                }
+                _ => {}
+            }
+            false
+        },
+    );
+    let (frame, seen) = last_visible.unwrap();
+    let gap = covered_at.unwrap().duration_since(seen);
+    println!(
+        "last Fix of frame {frame}, then no_fix {:.0} ms later ({reasons:?})",
+        gap.as_secs_f64() * 1e3
+    );
+    assert!(gap < Duration::from_millis(300), "{gap:?}");
+    assert!(
+        reasons.iter().any(|r| r == "marker_not_seen"),
+        "the reason is said: {reasons:?}"
+    );
+}

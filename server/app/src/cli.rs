@@ -41,6 +41,8 @@ pub enum Command {
     Serve(ServeArgs),
     /// Recorded sessions.
     Session(SessionArgs),
+    /// The simulated excavator offline.
+    Sim(SimArgs),
     /// The V4L2 cameras on this machine: path, card, driver, and each one's formats and frame
     /// sizes (what a site camera's `device` table may ask for).
     Devices(DevicesArgs),
@@ -51,6 +53,36 @@ pub struct DevicesArgs {
     /// Print the list as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct SimArgs {
+    #[command(subcommand)]
+    pub action: SimAction,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SimAction {
+    /// Render the simulator's frames into a frame folder (the offline layout `estimate` and
+    /// `serve --source frames:DIR` read), with `sensors.jsonl` (the noisy readings) and
+    /// `truth.jsonl` (per frame the teeth's true world positions and cut/fill).
+    Render {
+        /// Site configuration (default: config/sim-site.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// How many frames, from the start of the dig cycle.
+        #[arg(long)]
+        frames: u64,
+        /// Frames per second of simulated time (default: the site's `[server] sim_rate_hz`).
+        #[arg(long)]
+        rate: Option<f64>,
+        /// `pgm` (raw, fastest to read back) or `png`.
+        #[arg(long, default_value = "png")]
+        format: String,
+        /// The folder to fill (created; must be empty or absent).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -109,6 +141,13 @@ pub struct ServeArgs {
     /// Do not record.
     #[arg(long)]
     pub no_record: bool,
+    /// Frames per second of the simulator and of a frame folder (default: the site's
+    /// `[server] sim_rate_hz`).
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// With `--source frames:DIR`: play the folder again and again.
+    #[arg(long = "loop")]
+    pub repeat: bool,
     /// With `--source replay:SESSION`: the playback speed (1 = as recorded).
     #[arg(long, default_value_t = 1.0)]
     pub replay_speed: f64,

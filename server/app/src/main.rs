@@ -35,6 +35,7 @@ fn main() -> ExitCode {
         Some(cli::Command::Design(args)) => commands::design::run(&args),
         Some(cli::Command::Serve(args)) => commands::serve::run(&args),
         Some(cli::Command::Session(args)) => commands::session::run(&args),
+        Some(cli::Command::Sim(args)) => commands::sim::run(&args),
         Some(cli::Command::Devices(args)) => commands::devices::run(&args),
         None => commands::serve_default(),
     };

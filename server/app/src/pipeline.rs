@@ -57,6 +57,8 @@ pub enum Source {
         frames: Vec<(u64, Vec<Option<PathBuf>>)>,
         readings: std::collections::BTreeMap<u64, f64>,
         rate_hz: f64,
+        /// Play it again and again (frame numbers go on counting), for demos and benches.
+        repeat: bool,
     },
     /// Live cameras over V4L2, their frames paired by capture time.
     V4l(Box<crate::v4l_source::V4lSource>),
@@ -76,12 +78,17 @@ impl Source {
         dir: &std::path::Path,
         cameras: &[String],
         rate_hz: f64,
+        repeat: bool,
     ) -> anyhow::Result<Source> {
         let folder = FrameFolder::scan(dir, cameras)?;
+        if repeat && folder.frames.is_empty() {
+            anyhow::bail!("{}: no frames to repeat", dir.display());
+        }
         Ok(Source::Folder {
             frames: folder.frames.into_iter().collect(),
             readings: read_sensors(dir)?,
             rate_hz,
+            repeat,
         })
     }
 
@@ -89,9 +96,13 @@ impl Source {
         match self {
             Source::Sim { rate_hz, .. } => format!("sim ({rate_hz} Hz)"),
             Source::Folder {
-                frames, rate_hz, ..
+                frames,
+                rate_hz,
+                repeat,
+                ..
             } => {
-                format!("frames ({} frames at {rate_hz} Hz)", frames.len())
+                let again = if *repeat { ", repeated" } else { "" };
+                format!("frames ({} frames at {rate_hz} Hz{again})", frames.len())
             }
             Source::V4l(v) => v.describe(),
             Source::Replay { session, speed, .. } => {
@@ -116,6 +127,10 @@ pub struct PipelineStatus {
     pub estimate_rate_hz: f64,
     /// Last frame's stage times, ms.
     pub capture_ms: f64,
+    /// Detection and refinement of every camera (in parallel), then the solve and guidance;
+    /// `estimate_ms` is the whole estimator stage, recording and hand-over included.
+    pub detect_ms: f64,
+    pub solve_ms: f64,
     pub estimate_ms: f64,
     /// Capture → Fix published, ms.
     pub latency_ms: f64,
@@ -378,19 +393,28 @@ impl EstimateStage {
         &mut self,
         c: &Captured,
     ) -> anyhow::Result<(Option<Arc<Fix>>, Option<String>)> {
+        let detecting = Instant::now();
         let seen = match &c.detections {
             Some(seen) => seen.clone(),
             None => self.estimator.detect_all(&c.images)?,
         };
+        let detect_ms = detecting.elapsed().as_secs_f64() * 1e3;
         let mut recording_error = None;
         if let Some(r) = self.recorder.as_mut()
             && let Err(e) = r.record_frame(c.frame, c.time, c.reading, &seen, Some(&c.images))
         {
             recording_error = Some(format!("{e:#}"));
         }
+        let solving = Instant::now();
         let result = self
             .estimator
             .estimate_detections(c.frame, &seen, c.reading, c.time)?;
+        let solve_ms = solving.elapsed().as_secs_f64() * 1e3;
+        {
+            let mut s = self.status.lock().expect("status lock");
+            s.detect_ms = detect_ms;
+            s.solve_ms = solve_ms;
+        }
         if let (Some(r), Some(fix)) = (self.recorder.as_mut(), &result.fix)
             && let Err(e) = r.record_fix(fix)
         {
@@ -502,24 +526,36 @@ fn capture_loop(
             frames,
             readings,
             rate_hz,
+            repeat,
         } => {
             let period = Duration::from_secs_f64(1.0 / rate_hz);
-            for (n, paths) in frames {
-                let started = Instant::now();
-                match load_frame(&paths) {
-                    Ok(images) => publish(
-                        Captured {
-                            frame: n,
-                            time: now_s(),
-                            images,
-                            reading: readings.get(&n).copied(),
-                            detections: None,
-                        },
-                        started.elapsed().as_secs_f64() * 1e3,
-                    ),
-                    Err(e) => return fail(e),
+            let length = frames.iter().map(|(n, _)| n + 1).max().unwrap_or(0);
+            let start = Instant::now();
+            let mut k = 0u32;
+            for round in 0u64.. {
+                for (n, paths) in &frames {
+                    let started = Instant::now();
+                    match load_frame(paths) {
+                        Ok(images) => publish(
+                            Captured {
+                                frame: round * length + n,
+                                time: now_s(),
+                                images,
+                                reading: readings.get(n).copied(),
+                                detections: None,
+                            },
+                            started.elapsed().as_secs_f64() * 1e3,
+                        ),
+                        Err(e) => return fail(e),
+                    }
+                    k += 1;
+                    // On a fixed schedule, so that the rate holds whatever loading costs.
+                    let next = start + period * k;
+                    std::thread::sleep(next.saturating_duration_since(Instant::now()));
                 }
-                std::thread::sleep(period.saturating_sub(started.elapsed()));
+                if !repeat {
+                    break;
+                }
             }
             status.lock().expect("status lock").state = "ended".into();
             slot.close();

@@ -301,6 +301,8 @@ pub struct ServerConfig {
     pub pairing_tolerance_ms: f64,
     /// A live camera without a frame for this long is down (ms).
     pub camera_timeout_ms: f64,
+    /// The simulator's faults: markers hidden over intervals (`[[server.sim_occlusions]]`).
+    pub sim_occlusions: Vec<SimOcclusion>,
 }
 
 impl Default for ServerConfig {
@@ -311,8 +313,21 @@ impl Default for ServerConfig {
             sim_seed: 1,
             pairing_tolerance_ms: 15.0,
             camera_timeout_ms: 500.0,
+            sim_occlusions: Vec::new(),
         }
     }
+}
+
+/// A marker the simulator hides (as mud or the arm would cover it) over an interval of
+/// simulated time: a fault to test what the stream says.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimOcclusion {
+    pub marker: String,
+    /// From this many seconds after the simulation's start …
+    pub from_s: f64,
+    /// … until this many.
+    pub to_s: f64,
 }
 
 /// The Rerun visualiser: a live stream to a viewer and an `.rrd` in each recorded session.

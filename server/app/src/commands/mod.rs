@@ -7,6 +7,7 @@ pub mod estimate;
 pub mod predict;
 pub mod serve;
 pub mod session;
+pub mod sim;
 
 /// `digsight` with no arguments: DESIGN.md's contract is to serve the simulated excavator on
 /// http://127.0.0.1:8080.

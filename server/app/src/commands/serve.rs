@@ -24,7 +24,7 @@ use crate::visualiser::{Scene, Visualiser, VisualiserSettings};
 
 /// The sample site `cargo run --release` serves, found from the working directory (the
 /// checkout) or else beside the sources the binary was built from.
-fn default_config() -> PathBuf {
+pub fn default_config() -> PathBuf {
     let here = PathBuf::from("config/sim-site.toml");
     if here.exists() {
         return here;
@@ -57,7 +57,10 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         eprintln!("warning: {w}");
     }
     let cameras: Vec<String> = site.cameras.iter().map(|c| c.name.clone()).collect();
-    let rate = site.server.sim_rate_hz;
+    let rate = args.rate.unwrap_or(site.server.sim_rate_hz);
+    if !(rate.is_finite() && rate > 0.0 && rate <= 1000.0) {
+        bail!("--rate {rate}: expected frames per second in (0, 1000]");
+    }
     let source = match args.source.as_str() {
         "sim" => Source::Sim {
             source: Box::new(
@@ -66,9 +69,12 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
             ),
             rate_hz: rate,
         },
-        s if s.starts_with("frames:") => {
-            Source::folder(Path::new(&s["frames:".len()..]), &cameras, rate)?
-        }
+        s if s.starts_with("frames:") => Source::folder(
+            Path::new(&s["frames:".len()..]),
+            &cameras,
+            rate,
+            args.repeat,
+        )?,
         "v4l" => Source::V4l(Box::new(crate::v4l_source::V4lSource::from_site(&site)?)),
         s if s.starts_with("replay:") => {
             let (dir, meta) = replay.clone().expect("parsed above");

@@ -58,6 +58,18 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
         s.capture_ms / 1e3,
     );
     metric(
+        "digsight_detect_seconds",
+        "gauge",
+        "Time to detect and refine the last frame's tags (cameras in parallel).",
+        s.detect_ms / 1e3,
+    );
+    metric(
+        "digsight_solve_seconds",
+        "gauge",
+        "Time to solve the network and the guidance for the last frame.",
+        s.solve_ms / 1e3,
+    );
+    metric(
         "digsight_estimate_seconds",
         "gauge",
         "Time to estimate the last frame.",

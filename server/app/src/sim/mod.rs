@@ -263,7 +263,7 @@ mod studies {
         let site = tests::sample_site();
         let source = SimSource::new(&site, 3, 5.0).unwrap();
         let state = source.state(30);
-        let scene = source.scene().scene(&state);
+        let scene = source.scene().scene(&state, |_| false);
         let cam = source.scene().cameras[source.stick_camera()].model;
         let pose = source.scene().camera_pose(source.stick_camera(), &state);
         let variants = [

@@ -115,12 +115,13 @@ impl SimScene {
         Ok(SimScene { cameras, markers })
     }
 
-    /// Every marker placed in the world for this state.
-    pub fn scene(&self, state: &MachineState) -> Scene {
+    /// Every marker placed in the world for this state, but those `hidden` says are covered.
+    pub fn scene(&self, state: &MachineState, hidden: impl Fn(&str) -> bool) -> Scene {
         Scene {
             markers: self
                 .markers
                 .iter()
+                .filter(|m| !hidden(&m.name))
                 .map(|m| PlacedMarker {
                     board: m.board.clone(),
                     pose: m.mount.world_pose(state),

@@ -58,6 +58,7 @@ pub struct SimSource {
     start_epoch: f64,
     reading_sigma: f64,
     stick_camera: usize,
+    occlusions: Vec<crate::site::SimOcclusion>,
 }
 
 impl SimSource {
@@ -80,6 +81,19 @@ impl SimSource {
         let parts = SiteParts::of(site)?;
         let cycle = DigCycle::new(parts.geometry, parts.design, period_s)
             .with_context(|| format!("{file}: the simulated dig cycle"))?;
+        for (i, o) in site.server.sim_occlusions.iter().enumerate() {
+            if !parts.scene.markers.iter().any(|m| m.name == o.marker) {
+                anyhow::bail!(
+                    "{file}: server.sim_occlusions[{i}].marker: no marker {:?}",
+                    o.marker
+                );
+            }
+            if !(o.from_s.is_finite() && o.to_s.is_finite() && o.from_s < o.to_s) {
+                anyhow::bail!(
+                    "{file}: server.sim_occlusions[{i}]: expected from_s < to_s, in seconds"
+                );
+            }
+        }
         let start_epoch = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0.0, |d| d.as_secs_f64());
@@ -92,6 +106,7 @@ impl SimSource {
             start_epoch,
             reading_sigma: parts.reading_sigma,
             stick_camera: parts.stick_camera,
+            occlusions: site.server.sim_occlusions.clone(),
         })
     }
 
@@ -130,7 +145,13 @@ impl SimSource {
     /// Frame `n`: the same `n` (and seed) always gives the same images and reading.
     pub fn frame(&self, n: u64) -> anyhow::Result<SimFrame> {
         let state = self.state(n);
-        let scene = self.scene.scene(&state);
+        let t = n as f64 / self.rate_hz;
+        let hidden = |name: &str| {
+            self.occlusions
+                .iter()
+                .any(|o| o.marker == name && (o.from_s..o.to_s).contains(&t))
+        };
+        let scene = self.scene.scene(&state, hidden);
         let images = (0..self.scene.cameras.len())
             .into_par_iter()
             .map(|i| {
