@@ -1,5 +1,6 @@
 //! The `digsight` binary: the command line, the live pipeline and the onboard server.
 
+mod background;
 mod board_layout;
 mod calibration_files;
 mod cli;

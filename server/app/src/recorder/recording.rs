@@ -355,6 +355,7 @@ impl ImageEncoder {
         let thread = std::thread::Builder::new()
             .name("recorder-jpeg".into())
             .spawn(move || {
+                crate::background::lower_this_thread();
                 for job in rx {
                     for (camera, image) in job.images {
                         match write_jpeg(&dir.join(&camera), job.frame, &image, quality) {

@@ -194,6 +194,7 @@ fn open_stream(settings: &VisualiserSettings) -> anyhow::Result<rerun::Recording
 }
 
 fn run(rec: rerun::RecordingStream, scene: Scene, inbox: &Receiver<Message>) {
+    crate::background::lower_this_thread();
     let mut logger = frame::FrameLogger::new(scene);
     while let Ok(message) = inbox.recv() {
         let logged = match message {
