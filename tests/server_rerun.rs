@@ -99,7 +99,7 @@ fn each_session_has_a_rerun_recording_of_the_scene_and_the_fixes() {
     }
 
     sigterm(&mut server);
-    let dir = server.sessions.path().join(&id);
+    let dir = server.sessions.as_path().join(&id);
     let chunks = chunks(&dir.join("recording.rrd"));
     let logged = components(&chunks);
     let has = |entity: &str, component: &str| {

@@ -292,15 +292,64 @@ fn every_run_is_recorded_replayable_exactly_and_safe_to_address() {
         },
     );
 
-    // A power cut: the process killed outright. What was written replays to the same Fixes.
+    // A power cut: the process killed outright, while Fixes stream. At most the last second
+    // is lost, and what was written replays to the same Fixes.
+    let mut streamed: Vec<(u64, f64)> = Vec::new();
+    stream(
+        server.addr,
+        "/api/stream",
+        Duration::from_secs(60),
+        |fix, _| {
+            if let (Some(frame), Some(time)) = (fix["frame"].as_u64(), fix["time"].as_f64())
+                && !fix["teeth"].is_null()
+            {
+                streamed.push((frame, time));
+            }
+            streamed.len() >= 2
+        },
+    );
     server.child.kill().unwrap();
+    let killed_at = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
     server.child.wait().unwrap();
-    let dir = server.sessions.path().join(&id);
+    let dir = server.sessions.as_path().join(&id);
+    let recorded: std::collections::HashSet<u64> = std::fs::read_to_string(dir.join("fixes.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|f| f["frame"].as_u64())
+        .collect();
+    for (frame, time) in &streamed {
+        if *time < killed_at - 1.0 {
+            assert!(
+                recorded.contains(frame),
+                "frame {frame}, {:.2} s before the kill, lost",
+                killed_at - time
+            );
+        }
+    }
     let run = digsight(&["session", "replay", dir.to_str().unwrap()]);
     let out = stdout(&run);
     println!("{out}{}", stderr(&run));
     assert!(run.status.success());
     assert!(out.contains("identical"), "{out}");
+
+    // The next server lists it as interrupted.
+    let next = start_in(
+        server.sessions.as_path(),
+        &["--config", repo("config/sim-site.toml").to_str().unwrap()],
+    );
+    let (_, list) = get(next.addr, "/api/sessions");
+    let list: serde_json::Value = serde_json::from_str(&list).unwrap();
+    let killed = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["id"] == id.as_str())
+        .expect("listed");
+    assert_eq!(killed["state"], "interrupted", "{killed}");
 }
 
 #[test]

@@ -12,7 +12,10 @@ use futures_util::StreamExt;
 pub struct Server {
     pub child: Child,
     pub addr: SocketAddr,
-    pub sessions: tempfile::TempDir,
+    /// Where it records.
+    pub sessions: PathBuf,
+    /// The sessions folder, if this server made it (removed when dropped).
+    _scratch: Option<tempfile::TempDir>,
 }
 
 impl Drop for Server {
@@ -23,12 +26,19 @@ impl Drop for Server {
 }
 
 pub fn start(args: &[&str]) -> Server {
-    let sessions = tempfile::tempdir().unwrap();
+    let scratch = tempfile::tempdir().unwrap();
+    let mut server = start_in(scratch.path(), args);
+    server._scratch = Some(scratch);
+    server
+}
+
+/// As [`start`], recording into an existing folder (another server's sessions, say).
+pub fn start_in(sessions: &Path, args: &[&str]) -> Server {
     let mut child = Command::new(env!("CARGO_BIN_EXE_digsight"))
         .arg("serve")
         .args(args)
         .args(["--bind", "127.0.0.1:0", "--sessions"])
-        .arg(sessions.path())
+        .arg(sessions)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -45,7 +55,8 @@ pub fn start(args: &[&str]) -> Server {
     Server {
         child,
         addr,
-        sessions,
+        sessions: sessions.to_owned(),
+        _scratch: None,
     }
 }
 
@@ -179,7 +190,7 @@ pub fn wait_for_guided_fixes(addr: SocketAddr, n: usize) {
 
 /// The folder of the one session a server recorded (the server may be gone).
 pub fn session_dir(server: &Server) -> PathBuf {
-    std::fs::read_dir(server.sessions.path())
+    std::fs::read_dir(&server.sessions)
         .unwrap()
         .flatten()
         .map(|e| e.path())
