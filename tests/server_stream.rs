@@ -8,7 +8,6 @@ mod common;
 use common::server::*;
 use common::*;
 
-use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Point3};
@@ -85,24 +84,6 @@ fn serves_the_simulated_excavator_with_fixes_over_the_websocket() {
         metrics.contains("digsight_frames_estimated_total"),
         "{metrics}"
     );
-}
-
-/// A copy of config/sim-site.toml with absolute paths and the default 250 ms stale limit.
-fn site_with_default_limit(dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(repo("config/sim-site.toml"))
-        .unwrap()
-        .replace(
-            "\"sim-stick.json\"",
-            &format!("{:?}", repo("config/sim-stick.json")),
-        )
-        .replace(
-            "\"../design_profiles/",
-            &format!("\"{}/", repo("design_profiles").display()),
-        )
-        .replace("max_fix_age_ms = 900", "max_fix_age_ms = 250");
-    let path = dir.join("site.toml");
-    std::fs::write(&path, text).unwrap();
-    path
 }
 
 #[test]

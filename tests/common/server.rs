@@ -197,3 +197,21 @@ pub fn session_dir(server: &Server) -> PathBuf {
         .find(|p| p.is_dir())
         .expect("a session folder")
 }
+
+/// A copy of config/sim-site.toml with absolute paths and the default 250 ms stale limit.
+pub fn site_with_default_limit(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(repo("config/sim-site.toml"))
+        .unwrap()
+        .replace(
+            "\"sim-stick.json\"",
+            &format!("{:?}", repo("config/sim-stick.json")),
+        )
+        .replace(
+            "\"../design_profiles/",
+            &format!("\"{}/", repo("design_profiles").display()),
+        )
+        .replace("max_fix_age_ms = 900", "max_fix_age_ms = 250");
+    let path = dir.join("site.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}

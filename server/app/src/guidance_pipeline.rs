@@ -28,6 +28,32 @@ pub struct Guidance {
     alarms: UtilityAlarms,
     thresholds: AlarmThresholds,
     k_sigma: f64,
+    stuck: StuckReading,
+}
+
+/// Watches for a reading that repeats exactly: (its bits, when it started, how many times).
+#[derive(Debug, Clone, Default)]
+struct StuckReading {
+    after_s: f64,
+    last: Option<(u64, f64, u32)>,
+}
+
+/// A stuck reading must also have repeated this many times (one repeat over a long gap is no
+/// evidence).
+const STUCK_MIN_REPEATS: u32 = 5;
+
+impl StuckReading {
+    /// Takes this frame's reading; how long it has been stuck, if it counts as stuck.
+    fn observe(&mut self, reading: f64, time: f64) -> Option<f64> {
+        let bits = reading.to_bits();
+        let (since, count) = match self.last {
+            Some((b, since, count)) if b == bits => (since, count + 1),
+            _ => (time, 1),
+        };
+        self.last = Some((bits, since, count));
+        let held = time - since;
+        (self.after_s > 0.0 && held >= self.after_s && count >= STUCK_MIN_REPEATS).then_some(held)
+    }
 }
 
 impl Guidance {
@@ -79,6 +105,10 @@ impl Guidance {
             utilities,
             thresholds,
             k_sigma: g.k_sigma,
+            stuck: StuckReading {
+                after_s: bucket.stuck_after_s,
+                last: None,
+            },
         }))
     }
 
@@ -126,6 +156,9 @@ impl Guidance {
         ) else {
             return no_fix(ReasonCode::MarkerNotSeen, "the stick was not located");
         };
+        if let Some(why) = contested(solution) {
+            return no_fix(ReasonCode::SolveRejected, &why);
+        }
         let Some(reading) = reading else {
             return no_fix(
                 ReasonCode::PotentiometerOutOfRange,
@@ -141,6 +174,12 @@ impl Guidance {
                 Err(e) => return no_fix(ReasonCode::PotentiometerOutOfRange, &e.to_string()),
             };
         let mut fix = Fix::from_kinematics(time, frame, &kinematics);
+        if let Some(held) = self.stuck.observe(reading, time) {
+            fix.reasons.push(Reason::new(
+                ReasonCode::PotentiometerStuck,
+                format!("the potentiometer has read exactly {reading} for {held:.1} s"),
+            ));
+        }
         fix.rms_reprojection_px = Some(solution.rms_px());
         fix.observations = solution
             .observations()
@@ -288,4 +327,58 @@ fn bucket_model(path: &Path, reading_margin: f64) -> anyhow::Result<BucketModel>
         .validate()
         .with_context(|| format!("{}: the bucket model", path.display()))?;
     Ok(model)
+}
+
+/// A sighting the solve rejected that no other sighting of its marker outvotes: two sightings
+/// disagree (a second tag with the same id, a reflection) and nothing tells which is right, so
+/// the pose the solve kept may be the wrong one. Confirmed by two or more inliers, the rejected
+/// sighting is an outlier and the estimate stands.
+fn contested(solution: &Solution) -> Option<String> {
+    let inlier = digsight_network::ObservationStatus::Inlier;
+    solution.rejected().iter().find_map(|r| {
+        let confirming = solution
+            .observations()
+            .iter()
+            .filter(|o| o.marker == r.marker && o.status == inlier)
+            .count();
+        (confirming < 2).then(|| {
+            format!(
+                "sightings of tag {} disagree (one rejected, χ² {:.0}) and none outvotes the \
+                 other: which is right cannot be told",
+                r.tag_id, r.chi2
+            )
+        })
+    })
+}
+
+#[cfg(test)]
+mod stuck_tests {
+    use super::*;
+
+    #[test]
+    fn a_reading_repeated_exactly_for_the_window_is_stuck_and_a_change_clears_it() {
+        let mut s = StuckReading {
+            after_s: 2.0,
+            last: None,
+        };
+        // 10 Hz: stuck once 2 s have passed with at least 5 repeats.
+        let held: Vec<Option<f64>> = (0..25).map(|k| s.observe(0.25, k as f64 * 0.1)).collect();
+        assert!(held[..20].iter().all(Option::is_none), "{held:?}");
+        assert!(held[20..].iter().all(Option::is_some), "{held:?}");
+        assert_eq!(
+            s.observe(0.2500001, 2.5),
+            None,
+            "any change is a live sensor"
+        );
+        // One repeat across a long gap is no evidence.
+        let mut gap = StuckReading {
+            after_s: 2.0,
+            last: None,
+        };
+        assert_eq!(gap.observe(0.3, 0.0), None);
+        assert_eq!(gap.observe(0.3, 5.0), None);
+        // 0 disables it.
+        let mut off = StuckReading::default();
+        assert!((0..100).all(|k| off.observe(0.25, k as f64).is_none()));
+    }
 }

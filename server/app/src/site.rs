@@ -281,10 +281,18 @@ pub struct BucketConfig {
     /// Readings may lie this far outside the calibrated range before the fix is degraded.
     #[serde(default = "default_reading_margin")]
     pub reading_margin: f64,
+    /// A reading repeated exactly for this long (s) degrades the Fix as `potentiometer_stuck`;
+    /// 0: never.
+    #[serde(default = "default_stuck_after_s")]
+    pub stuck_after_s: f64,
 }
 
 fn default_reading_margin() -> f64 {
     0.02
+}
+
+fn default_stuck_after_s() -> f64 {
+    2.0
 }
 
 /// The onboard server's settings.

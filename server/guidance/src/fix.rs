@@ -149,6 +149,9 @@ pub enum ReasonCode {
     UncertaintyTooLarge,
     /// The bucket potentiometer's reading is outside its calibrated range.
     PotentiometerOutOfRange,
+    /// The bucket potentiometer has read exactly the same value for too long: a frozen sensor
+    /// or a dead link (a live, noisy sensor never repeats itself for seconds).
+    PotentiometerStuck,
     /// The Fix is older than the allowed age.
     Stale,
     /// The teeth are outside the design's extent.
