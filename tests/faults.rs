@@ -141,7 +141,7 @@ impl Played {
             .iter()
             .filter(|(_, m)| m["status"] == "ok" && m["frame"].as_u64() < Some(frame))
             .map(|(at, _)| *at)
-            .last()
+            .next_back()
             .expect("guidance before the fault");
         let first_no = self
             .messages
@@ -293,7 +293,7 @@ fn ten_percent_of_the_frames_lost() {
     let lost_whole = |n: u64| n % 10 == 5;
     let lost_one = |camera: &str, n: u64| {
         let h = n.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> 59;
-        h < 2 && (camera == "bench") == (n % 2 == 0)
+        h < 2 && (camera == "bench") == n.is_multiple_of(2)
     };
     let frames = folder(
         dir.path(),
