@@ -8,7 +8,6 @@
 mod common;
 
 use common::server::*;
-use common::*;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -32,28 +31,14 @@ fn base() -> &'static Base {
     static BASE: OnceLock<Base> = OnceLock::new();
     BASE.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
-        let site = site_with_default_limit(dir.path());
-        let mut text = std::fs::read_to_string(&site).unwrap();
-        text.push_str(
-            "\n[[server.sim_occlusions]]\nmarker = \"stick-marker\"\nfrom_s = 5.0\nto_s = 7.0\n",
-        );
-        std::fs::write(&site, text).unwrap();
+        let site = sim_site_copy(dir.path(), |mut text| {
+            text.push_str(
+                "\n[[server.sim_occlusions]]\nmarker = \"stick-marker\"\nfrom_s = 5.0\nto_s = 7.0\n",
+            );
+            text
+        });
         let frames = dir.path().join("frames");
-        let out = digsight(&[
-            "sim",
-            "render",
-            "--config",
-            site.to_str().unwrap(),
-            "--frames",
-            &FRAMES.to_string(),
-            "--rate",
-            "10",
-            "--format",
-            "pgm",
-            "--out",
-            frames.to_str().unwrap(),
-        ]);
-        assert!(out.status.success(), "{}", stderr(&out));
+        render_sim(&site, FRAMES, "10", &frames);
         Base {
             _dir: dir,
             site,

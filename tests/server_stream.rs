@@ -385,17 +385,7 @@ fn a_recorded_session_is_a_source_that_gives_the_same_numbers_again() {
 fn sim_truth(frames: u64, rate: &str) -> std::collections::HashMap<u64, serde_json::Value> {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("frames");
-    let rendered = digsight(&[
-        "sim",
-        "render",
-        "--frames",
-        &frames.to_string(),
-        "--rate",
-        rate,
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert!(rendered.status.success(), "{}", stderr(&rendered));
+    render_sim(&repo("config/sim-site.toml"), frames, rate, &out);
     std::fs::read_to_string(out.join("truth.jsonl"))
         .unwrap()
         .lines()
@@ -457,85 +447,5 @@ fn simulated_fixes_arrive_at_its_rate_within_3_sigma_of_its_truth() {
     println!(
         "{} Fixes at {rate:.2}/s; worst cut/fill error {worst:.2}σ of the simulator's truth",
         fixes.len()
-    );
-}
-
-#[test]
-fn when_the_stick_marker_is_covered_no_fix_follows_within_300_ms_and_guidance_returns() {
-    let dir = tempfile::tempdir().unwrap();
-    let site = site_with_default_limit(dir.path());
-    // The simulator covers the stick marker from 1.5 s to 2.5 s of its time (frames 15–24 at
-    // 10 Hz); rendered once, then served at the real 10 Hz.
-    let mut text = std::fs::read_to_string(&site).unwrap();
-    text.push_str(
-        "\n[[server.sim_occlusions]]\nmarker = \"stick-marker\"\nfrom_s = 1.5\nto_s = 2.5\n",
-    );
-    std::fs::write(&site, text).unwrap();
-    let frames = dir.path().join("frames");
-    let rendered = digsight(&[
-        "sim",
-        "render",
-        "--config",
-        site.to_str().unwrap(),
-        "--frames",
-        "30",
-        "--rate",
-        "10",
-        "--format",
-        "pgm",
-        "--out",
-        frames.to_str().unwrap(),
-    ]);
-    assert!(rendered.status.success(), "{}", stderr(&rendered));
-    let source = format!("frames:{}", frames.display());
-    let server = start(&[
-        "--config",
-        site.to_str().unwrap(),
-        "--source",
-        &source,
-        "--rate",
-        "10",
-    ]);
-    let mut last_visible: Option<(u64, Instant)> = None;
-    let mut covered_at: Option<Instant> = None;
-    let mut reasons = Vec::new();
-    stream(
-        server.addr,
-        "/api/stream",
-        Duration::from_secs(60),
-        |fix, at| {
-            let frame = fix["frame"].as_u64().unwrap_or(0);
-            let guided = !fix["teeth"].is_null();
-            match (covered_at, guided) {
-                (None, true) if frame < 15 => last_visible = Some((frame, at)),
-                (None, false) if last_visible.is_some_and(|(f, _)| f >= 10) => {
-                    covered_at = Some(at);
-                    reasons.push(fix["reasons"][0]["code"].as_str().unwrap().to_string());
-                }
-                (Some(_), false) => {
-                    reasons.push(fix["reasons"][0]["code"].as_str().unwrap().to_string());
-                }
-                (Some(_), true) => {
-                    assert!(
-                        frame >= 25,
-                        "guidance before the marker is uncovered: {fix}"
-                    );
-                    return true; // it came back by itself
-                }
-                _ => {}
-            }
-            false
-        },
-    );
-    let (frame, seen) = last_visible.unwrap();
-    let gap = covered_at.unwrap().duration_since(seen);
-    println!(
-        "last Fix of frame {frame}, then no_fix {:.0} ms later ({reasons:?})",
-        gap.as_secs_f64() * 1e3
-    );
-    assert!(gap < Duration::from_millis(300), "{gap:?}");
-    assert!(
-        reasons.iter().any(|r| r == "marker_not_seen"),
-        "the reason is said: {reasons:?}"
     );
 }

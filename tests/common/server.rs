@@ -198,8 +198,9 @@ pub fn session_dir(server: &Server) -> PathBuf {
         .expect("a session folder")
 }
 
-/// A copy of config/sim-site.toml with absolute paths and the default 250 ms stale limit.
-pub fn site_with_default_limit(dir: &Path) -> PathBuf {
+/// A copy of config/sim-site.toml with absolute paths and the default 250 ms stale limit;
+/// `edit` may change its text further.
+pub fn sim_site_copy(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf {
     let text = std::fs::read_to_string(repo("config/sim-site.toml"))
         .unwrap()
         .replace(
@@ -212,6 +213,29 @@ pub fn site_with_default_limit(dir: &Path) -> PathBuf {
         )
         .replace("max_fix_age_ms = 900", "max_fix_age_ms = 250");
     let path = dir.join("site.toml");
-    std::fs::write(&path, text).unwrap();
+    std::fs::write(&path, edit(text)).unwrap();
     path
+}
+
+/// [`sim_site_copy`] unchanged.
+pub fn site_with_default_limit(dir: &Path) -> PathBuf {
+    sim_site_copy(dir, |t| t)
+}
+
+/// `digsight sim render` of a site's first `frames` frames at `rate` Hz into `out` (PGM).
+pub fn render_sim(site: &Path, frames: u64, rate: &str, out: &Path) {
+    let rendered = Command::new(env!("CARGO_BIN_EXE_digsight"))
+        .args([
+            "sim", "render", "--format", "pgm", "--rate", rate, "--config",
+        ])
+        .arg(site)
+        .args(["--frames", &frames.to_string(), "--out"])
+        .arg(out)
+        .output()
+        .expect("the binary runs");
+    assert!(
+        rendered.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rendered.stderr)
+    );
 }

@@ -12,7 +12,6 @@
 mod server;
 
 use std::net::SocketAddr;
-use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -172,17 +171,8 @@ fn main() {
     };
     let frames = tempfile::tempdir().unwrap();
     let dir = frames.path().join("frames");
-    let rendered = Command::new(env!("CARGO_BIN_EXE_digsight"))
-        .args(["sim", "render", "--rate", "12", "--format", "pgm"])
-        .args(["--frames", &frame_count.to_string(), "--out"])
-        .arg(&dir)
-        .output()
-        .expect("digsight runs");
-    assert!(
-        rendered.status.success(),
-        "{}",
-        String::from_utf8_lossy(&rendered.stderr)
-    );
+    let site = server::repo("config/sim-site.toml");
+    server::render_sim(&site, frame_count, "12", &dir);
 
     println!(
         "live server on the simulator: 2 cameras 1280x960, {frame_count} rendered frames looped; \

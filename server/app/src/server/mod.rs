@@ -2,8 +2,9 @@
 //! pipeline runs on its own threads (`crate::pipeline`); handlers only read what it publishes.
 //!
 //! Routes (README, "Server"): `/api/health`, `/api/status`, `/api/design`, `/api/designs`,
-//! `/api/design/active`, `/api/utilities`, WebSocket `/api/stream`, `/metrics`, and the static
-//! `web/` views.
+//! `/api/design/active`, `/api/utilities`, WebSocket `/api/stream`, the sessions (list, info,
+//! as-built CSV, `.rrd`, export, Fixes and events of a span, WebSocket replay), `/metrics`, and
+//! the static `web/` views (operator `/`, `/supervisor/`, `/review/`).
 
 pub mod design;
 mod metrics;
@@ -22,6 +23,7 @@ use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Json};
 use axum::routing::get;
 use tower_http::compression::CompressionLayer;
+use tower_http::compression::predicate::{DefaultPredicate, NotForContentType, Predicate};
 use tower_http::services::ServeDir;
 use tower_http::set_header::SetResponseHeaderLayer;
 
@@ -59,6 +61,8 @@ pub fn router(state: AppState, web: PathBuf) -> Router {
         .route("/api/sessions/{id}/recording.rrd", get(sessions::rrd))
         .route("/api/sessions/{id}/export.tar.gz", get(sessions::export))
         .route("/api/sessions/{id}/replay", get(sessions::replay))
+        .route("/api/sessions/{id}/fixes", get(sessions::fixes))
+        .route("/api/sessions/{id}/events", get(sessions::events))
         .route("/metrics", get(metrics::metrics))
         .layer(SetResponseHeaderLayer::overriding(
             header::CACHE_CONTROL,
@@ -71,7 +75,14 @@ pub fn router(state: AppState, web: PathBuf) -> Router {
             HeaderValue::from_static("public, max-age=300"),
         ));
     api.merge(static_files)
-        .layer(CompressionLayer::new())
+        // Archives and recordings are compressed already: gzip would only spend the CPU.
+        .layer(
+            CompressionLayer::new().compress_when(
+                DefaultPredicate::new()
+                    .and(NotForContentType::const_new("application/gzip"))
+                    .and(NotForContentType::const_new("application/octet-stream")),
+            ),
+        )
         .with_state(state)
 }
 

@@ -4,7 +4,9 @@
 //! /api/sessions/{id}/recording.rrd` (the Rerun recording), `GET
 //! /api/sessions/{id}/export.tar.gz` (the whole session) and WebSocket
 //! `/api/sessions/{id}/replay?speed=S&from=T` (the recorded Fixes paced by their capture times,
-//! from T seconds into the session). Every id is checked against the session-id grammar before
+//! from T seconds into the session), `GET /api/sessions/{id}/fixes?from=T&to=T` (the recorded
+//! Fixes of that span, for the review view's scrubbing) and `GET /api/sessions/{id}/events` (the
+//! session's events: alarm changes, cameras down and up, start and stop). Every id is checked against the session-id grammar before
 //! any path is formed, so no request reaches outside the sessions folder.
 
 use std::time::Duration;
@@ -33,6 +35,13 @@ fn checked(state: &AppState, id: &str) -> Result<SessionStore, Response> {
     };
     validate_id(id).map_err(|e| refuse(StatusCode::BAD_REQUEST, e.to_string()))?;
     Ok(store)
+}
+
+/// A checked session id's folder, or the response that refuses it.
+fn checked_dir(state: &AppState, id: &str) -> Result<std::path::PathBuf, Response> {
+    checked(state, id)?
+        .dir(id)
+        .map_err(|e| refuse(StatusCode::NOT_FOUND, format!("{e:#}")))
 }
 
 pub async fn list(State(state): State<AppState>) -> Response {
@@ -116,13 +125,9 @@ pub async fn rrd(
 
 /// The whole session as one `.tar.gz`, produced on a blocking thread as it is sent.
 pub async fn export(State(state): State<AppState>, Path(id): Path<String>) -> Response {
-    let store = match checked(&state, &id) {
-        Ok(s) => s,
-        Err(r) => return r,
-    };
-    let dir = match store.dir(&id) {
+    let dir = match checked_dir(&state, &id) {
         Ok(d) => d,
-        Err(e) => return refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+        Err(r) => return r,
     };
     let (tx, rx) = tokio::sync::mpsc::channel::<std::io::Result<axum::body::Bytes>>(8);
     let name = id.clone();
@@ -133,9 +138,12 @@ pub async fn export(State(state): State<AppState>, Path(id): Path<String>) -> Re
             let _ = tx.blocking_send(Err(std::io::Error::other(format!("{e:#}"))));
         }
     });
-    let body = futures_util::stream::unfold(rx, |mut rx| async move {
-        rx.recv().await.map(|chunk| (chunk, rx))
-    });
+    // Fused: the compression layer (a client that accepts gzip) polls the body once more after
+    // its end, which an unfused `unfold` answers with a panic — a truncated download.
+    let body =
+        futures_util::StreamExt::fuse(futures_util::stream::unfold(rx, |mut rx| async move {
+            rx.recv().await.map(|chunk| (chunk, rx))
+        }));
     (
         [
             (header::CONTENT_TYPE, "application/gzip".to_string()),
@@ -243,4 +251,82 @@ async fn play(mut socket: WebSocket, dir: std::path::PathBuf, speed: f64, from: 
         }
     }
     let _ = socket.send(Message::Close(None)).await;
+}
+
+#[derive(Debug, Deserialize)]
+pub struct FixesQuery {
+    /// From this many seconds into the session (the first Fix's capture time is 0, as for the
+    /// replay; default 0).
+    from: Option<f64>,
+    /// To this many seconds into it (default: the end).
+    to: Option<f64>,
+}
+
+/// At most this many Fixes in one answer (a view asks for a window, not a whole day).
+const MAX_FIXES: usize = 5000;
+
+/// `{start, end, count, truncated, fixes}`: the first and last Fix's capture time (s since the
+/// Unix epoch; null without Fixes), how many the session has, and those from `from` to `to`
+/// seconds into it (at most [`MAX_FIXES`], the first ones; `truncated` says so).
+pub async fn fixes(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(query): Query<FixesQuery>,
+) -> Response {
+    let store = match checked(&state, &id) {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
+    let from = query.from.unwrap_or(0.0);
+    let to = query.to.unwrap_or(f64::INFINITY);
+    if from.is_nan() || to.is_nan() {
+        return refuse(
+            StatusCode::BAD_REQUEST,
+            "from and to must be numbers".into(),
+        );
+    }
+    let read = tokio::task::spawn_blocking(move || store.fixes(&id)).await;
+    let all = match read {
+        Ok(Ok((all, _))) => all,
+        Ok(Err(e)) => return refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+        Err(e) => return refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    };
+    let start = all.first().map(|f| f.time);
+    let end = all.last().map(|f| f.time);
+    let mut picked: Vec<&digsight_guidance::fix::Fix> = match start {
+        Some(s) => all
+            .iter()
+            .filter(|f| (from..=to).contains(&(f.time - s)))
+            .collect(),
+        None => Vec::new(),
+    };
+    let truncated = picked.len() > MAX_FIXES;
+    picked.truncate(MAX_FIXES);
+    Json(serde_json::json!({
+        "start": start,
+        "end": end,
+        "count": all.len(),
+        "truncated": truncated,
+        "fixes": picked,
+    }))
+    .into_response()
+}
+
+/// The session's events (`events.jsonl`) as one array of `{time, kind, message}`.
+pub async fn events(State(state): State<AppState>, Path(id): Path<String>) -> Response {
+    let dir = match checked_dir(&state, &id) {
+        Ok(d) => d,
+        Err(r) => return r,
+    };
+    let path = dir.join(crate::recorder::session::EVENTS_FILE);
+    let read = tokio::task::spawn_blocking(move || {
+        crate::recorder::writer::JsonlReader::<serde_json::Value>::open(&path)
+            .map(|r| r.read_all().0)
+    })
+    .await;
+    match read {
+        Ok(Ok(events)) => Json(events).into_response(),
+        Ok(Err(e)) => refuse(StatusCode::INTERNAL_SERVER_ERROR, format!("{e:#}")),
+        Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    }
 }
