@@ -121,6 +121,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         utilities: Arc::new(utilities),
         started: Instant::now(),
         sessions,
+        stream_clients: Arc::default(),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

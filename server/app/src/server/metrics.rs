@@ -87,5 +87,20 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
         "Age of the newest Fix (NaN before the first).",
         age,
     );
+    let clients = &state.stream_clients;
+    metric(
+        "digsight_stream_clients",
+        "gauge",
+        "WebSocket clients of /api/stream connected now.",
+        clients.connected.load(std::sync::atomic::Ordering::Relaxed) as f64,
+    );
+    metric(
+        "digsight_stream_clients_dropped_total",
+        "counter",
+        "Stream clients dropped for not taking a message within 2 s.",
+        clients
+            .dropped_slow
+            .load(std::sync::atomic::Ordering::Relaxed) as f64,
+    );
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out)
 }

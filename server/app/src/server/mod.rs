@@ -41,6 +41,8 @@ pub struct AppState {
     pub started: std::time::Instant,
     /// The recorded sessions, if this server records.
     pub sessions: Option<crate::recorder::SessionStore>,
+    /// The live stream's clients: connected now, and dropped for not taking their Fixes.
+    pub stream_clients: Arc<stream::ClientCounts>,
 }
 
 pub fn router(state: AppState, web: PathBuf) -> Router {

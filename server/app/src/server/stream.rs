@@ -5,6 +5,7 @@
 //! `stale` within one tick of the limit, and again every `STALE_REPEAT` while it lasts, so a
 //! client is never left showing an old number as if it were current.
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
@@ -20,6 +21,32 @@ use crate::pipeline::now_s;
 const TICK: Duration = Duration::from_millis(50);
 /// How often a stale notice is repeated while no fresh Fix comes.
 const STALE_REPEAT: Duration = Duration::from_millis(200);
+/// A client that has not taken a message for this long is dropped: it is not reading, and its
+/// connection would only hold the newest Fix (the stream never queues more) until TCP gives up.
+const SEND_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// The stream's clients, for `/metrics`.
+#[derive(Debug, Default)]
+pub struct ClientCounts {
+    pub connected: AtomicU64,
+    pub dropped_slow: AtomicU64,
+}
+
+/// Counts a connection while it lives.
+struct Connected<'a>(&'a ClientCounts);
+
+impl<'a> Connected<'a> {
+    fn new(counts: &'a ClientCounts) -> Self {
+        counts.connected.fetch_add(1, Ordering::Relaxed);
+        Connected(counts)
+    }
+}
+
+impl Drop for Connected<'_> {
+    fn drop(&mut self) {
+        self.0.connected.fetch_sub(1, Ordering::Relaxed);
+    }
+}
 
 #[derive(Debug, Deserialize)]
 pub struct StreamQuery {
@@ -40,6 +67,8 @@ pub async fn stream(
 }
 
 async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Duration>) {
+    let counts = &state.stream_clients;
+    let _connected = Connected::new(counts);
     let mut fixes = state.published.fix.clone();
     let max_age = state.max_fix_age.as_secs_f64();
     let mut sequence = 0u64;
@@ -71,7 +100,7 @@ async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Durati
                 let mut fix = (*fix).clone();
                 sequence += 1;
                 fix.stamp(now, sequence, max_age);
-                if send(&mut socket, &fix).await.is_err() {
+                if send(&mut socket, &fix, counts).await.is_err() {
                     break;
                 }
                 last_fix_sent = Some(Instant::now());
@@ -95,7 +124,7 @@ async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Durati
                 let mut notice = Fix::no_fix(now, frame, vec![Reason::new(ReasonCode::Stale, message)]);
                 sequence += 1;
                 notice.sequence = sequence;
-                if send(&mut socket, &notice).await.is_err() {
+                if send(&mut socket, &notice, counts).await.is_err() {
                     break;
                 }
                 last_stale_sent = Some(Instant::now());
@@ -110,7 +139,16 @@ async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Durati
     }
 }
 
-async fn send(socket: &mut WebSocket, fix: &Fix) -> Result<(), axum::Error> {
+/// Sends one message; Err (the client is then dropped) if it fails or the client has not taken
+/// it within [`SEND_TIMEOUT`].
+async fn send(socket: &mut WebSocket, fix: &Fix, counts: &ClientCounts) -> Result<(), ()> {
     let text = serde_json::to_string(fix).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
-    socket.send(Message::Text(text.into())).await
+    match tokio::time::timeout(SEND_TIMEOUT, socket.send(Message::Text(text.into()))).await {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(_)) => Err(()),
+        Err(_) => {
+            counts.dropped_slow.fetch_add(1, Ordering::Relaxed);
+            Err(())
+        }
+    }
 }
