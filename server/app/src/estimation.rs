@@ -313,7 +313,7 @@ impl Estimator {
                 for tooth in ToothName::ALL {
                     let t = teeth.get(tooth);
                     result.points.push(PositionReport {
-                        name: format!("tooth-{}", tooth_name(tooth)),
+                        name: format!("tooth-{}", tooth.name()),
                         position: t.position,
                         covariance: t.covariance,
                         calibration_covariance: None,
@@ -365,12 +365,4 @@ fn position_report(
         calibration_covariance: (estimate.calibration_parameters() > 0)
             .then(|| rows(&parts.calibration)),
     })
-}
-
-fn tooth_name(tooth: ToothName) -> &'static str {
-    match tooth {
-        ToothName::Left => "left",
-        ToothName::Centre => "centre",
-        ToothName::Right => "right",
-    }
 }

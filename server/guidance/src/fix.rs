@@ -191,6 +191,15 @@ impl ToothName {
     pub fn index(self) -> usize {
         self as usize
     }
+
+    /// The name the Fix's JSON gives it.
+    pub fn name(self) -> &'static str {
+        match self {
+            ToothName::Left => "left",
+            ToothName::Centre => "centre",
+            ToothName::Right => "right",
+        }
+    }
 }
 
 /// A world point with its covariance, as serialized.

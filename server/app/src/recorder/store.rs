@@ -152,16 +152,10 @@ impl SessionStore {
     }
 }
 
-pub const CSV_TEETH: [(ToothName, &str); 3] = [
-    (ToothName::Left, "left"),
-    (ToothName::Centre, "centre"),
-    (ToothName::Right, "right"),
-];
-
 /// See [`SessionStore::export_csv`].
 pub fn as_built_csv(fixes: &[Fix]) -> String {
     let mut out = String::from("time,frame,status");
-    for (_, t) in CSV_TEETH {
+    for t in ToothName::ALL.map(ToothName::name) {
         for c in [
             "x",
             "y",
@@ -178,7 +172,7 @@ pub fn as_built_csv(fixes: &[Fix]) -> String {
     for fix in fixes {
         let Some(teeth) = &fix.teeth else { continue };
         let _ = write!(out, "{},{},{}", fix.time, fix.frame, plain(&fix.status));
-        for (tooth, _) in CSV_TEETH {
+        for tooth in ToothName::ALL {
             let p = teeth.get(tooth);
             let _ = write!(
                 out,

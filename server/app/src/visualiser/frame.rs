@@ -166,7 +166,7 @@ impl FrameLogger {
         self.log_stick(rec, f, fix, positions[1])?;
         for c in &fix.cut_fill {
             rec.log(
-                format!("plots/cut_fill/{}", tooth_name(c.tooth)),
+                format!("plots/cut_fill/{}", c.tooth.name()),
                 &rerun::Scalars::single(c.delta_m),
             )?;
         }
@@ -340,14 +340,6 @@ fn alarm_colour(level: AlarmLevel) -> [u8; 3] {
         AlarmLevel::Clear => [60, 200, 80],
         AlarmLevel::Caution => [240, 180, 30],
         AlarmLevel::Stop => [230, 40, 40],
-    }
-}
-
-fn tooth_name(tooth: ToothName) -> &'static str {
-    match tooth {
-        ToothName::Left => "left",
-        ToothName::Centre => "centre",
-        ToothName::Right => "right",
     }
 }
 
