@@ -1,8 +1,8 @@
 //! Load on the stream (issue 8, item 4): 50 WebSocket clients, half of them never reading, on the
 //! real server playing simulated frames at 10 Hz. The readers keep their rate, the estimator
-//! keeps its own, and memory stays put. (A non-reader is dropped once a send has waited 2 s;
-//! on loopback the kernel's autotuned send buffer, up to 4 MB, takes longer than this test to
-//! fill, so the drop itself is not shown here.)
+//! keeps its own, memory stays put, and every non-reader is dropped (its send waited 2 s once
+//! the connection's small send buffer had filled) — it never holds Fixes that would reach it
+//! late looking fresh.
 
 mod common;
 
@@ -139,10 +139,7 @@ fn fifty_clients_half_never_reading_slow_neither_the_readers_nor_the_estimator()
     );
     assert!(slowest > 8.0, "{counts:?}");
     assert!(estimate_hz > 8.5, "{estimate_hz}");
-    assert!(
-        metric(addr, "digsight_stream_clients") >= 25.0,
-        "the non-readers still count"
-    );
+    assert_eq!(dropped, 25.0, "every non-reader is dropped within the 9 s");
     assert!(rss_end < rss_start + 50.0, "{rss_start} -> {rss_end} MB");
     drop(stalled);
 }

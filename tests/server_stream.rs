@@ -198,7 +198,16 @@ fn a_udp_potentiometer_is_paired_with_the_frames() {
 
 #[test]
 fn the_design_is_switched_only_to_a_listed_file() {
-    let server = start(&["--config", repo("config/sim-site.toml").to_str().unwrap()]);
+    let tokens = tempfile::tempdir().unwrap();
+    let mut args = vec![
+        "--config".to_string(),
+        repo("config/sim-site.toml").display().to_string(),
+    ];
+    args.extend(token_args(tokens.path()));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let server = start(&args);
+    let post = |addr, path: &str, json: &str| request_as_operator(addr, "POST", path, Some(json));
+    let get = |addr, path: &str| request_as_operator(addr, "GET", path, None);
     let (code, list) = get(server.addr, "/api/designs");
     assert_eq!(code, 200);
     assert!(
@@ -236,7 +245,14 @@ fn the_design_is_switched_only_to_a_listed_file() {
 
 #[test]
 fn every_run_is_recorded_replayable_exactly_and_safe_to_address() {
-    let mut server = start(&["--config", repo("config/sim-site.toml").to_str().unwrap()]);
+    let tokens = tempfile::tempdir().unwrap();
+    let mut args = vec![
+        "--config".to_string(),
+        repo("config/sim-site.toml").display().to_string(),
+    ];
+    args.extend(token_args(tokens.path()).into_iter().take(2));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut server = start(&args);
     wait_for_guided_fixes(server.addr, 3);
     let (code, list) = get(server.addr, "/api/sessions");
     assert_eq!(code, 200);
@@ -251,7 +267,8 @@ fn every_run_is_recorded_replayable_exactly_and_safe_to_address() {
         csv.lines().count() >= 2,
         "a header and the as-built rows: {csv}"
     );
-    let (code, _) = delete(server.addr, &format!("/api/sessions/{id}"));
+    let (code, _) =
+        request_as_operator(server.addr, "DELETE", &format!("/api/sessions/{id}"), None);
     assert_eq!(code, 409, "the running session is not deleted");
     for bad in ["..%2F..%2Fetc", "a.b", "%2Fetc%2Fpasswd"] {
         let (code, body) = get(server.addr, &format!("/api/sessions/{bad}"));

@@ -66,8 +66,60 @@ pub fn repo(path: &str) -> PathBuf {
         .join(path)
 }
 
+/// The tokens tests start servers with (README, "Access").
+pub const OPERATOR_TOKEN: &str = "test-operator-7d1f0c2a9b8e4f65";
+pub const VIEWER_TOKEN: &str = "test-viewer-3e9a6b1c0d2f7a48";
+
+/// `--operator-token-file` and `--viewer-token-file` arguments, the files written into `dir`.
+pub fn token_args(dir: &Path) -> Vec<String> {
+    let operator = dir.join("operator.token");
+    let viewer = dir.join("viewer.token");
+    std::fs::write(&operator, format!("{OPERATOR_TOKEN}\n")).unwrap();
+    std::fs::write(&viewer, format!("{VIEWER_TOKEN}\n")).unwrap();
+    vec![
+        "--operator-token-file".into(),
+        operator.display().to_string(),
+        "--viewer-token-file".into(),
+        viewer.display().to_string(),
+    ]
+}
+
 /// One plain HTTP/1.1 request (a JSON body if any): (status code, body).
 pub fn request(addr: SocketAddr, method: &str, path: &str, json: Option<&str>) -> (u16, String) {
+    request_with(addr, method, path, json, "")
+}
+
+/// As an operator: the operator token in the `Authorization` header.
+pub fn request_as_operator(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    json: Option<&str>,
+) -> (u16, String) {
+    let auth = format!("Authorization: Bearer {OPERATOR_TOKEN}\r\n");
+    request_with(addr, method, path, json, &auth)
+}
+
+/// [`request`] with extra header lines (each ending in CRLF).
+pub fn request_with(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    json: Option<&str>,
+    headers: &str,
+) -> (u16, String) {
+    let (code, _, body) = exchange(addr, method, path, json, headers);
+    (code, body)
+}
+
+/// One request: (status code, response head, body).
+pub fn exchange(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    json: Option<&str>,
+    headers: &str,
+) -> (u16, String, String) {
     let mut s = TcpStream::connect(addr).unwrap();
     let body = json.unwrap_or("");
     let content = json.map_or(String::new(), |j| {
@@ -78,13 +130,14 @@ pub fn request(addr: SocketAddr, method: &str, path: &str, json: Option<&str>) -
     });
     write!(
         s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{content}Connection: close\r\n\r\n{body}"
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\n{headers}{content}Connection: close\r\n\r\n{body}"
     )
     .unwrap();
     let mut response = Vec::new();
     s.read_to_end(&mut response).unwrap();
     let (code, body) = split_response(&response);
-    (code, String::from_utf8_lossy(body).into_owned())
+    let head = String::from_utf8_lossy(&response[..response.len() - body.len()]).into_owned();
+    (code, head, String::from_utf8_lossy(body).into_owned())
 }
 
 /// (status code, body) of a raw HTTP/1.1 response.

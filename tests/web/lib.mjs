@@ -56,7 +56,9 @@ export async function open(browser, url, { width = 1280, height = 800, name = 'p
     ws.on('framereceived', (f) => {
       const at = Date.now();
       try {
-        received.push({ at, fix: JSON.parse(f.payload), url: ws.url() });
+        const message = JSON.parse(f.payload);
+        // The clock's pongs are not Fixes.
+        if (!('pong' in message)) received.push({ at, fix: message, url: ws.url() });
       } catch (e) {
         /* not JSON */
       }

@@ -158,7 +158,8 @@ run(async (browser) => {
     server.onMessage((m) => {
       if (freeze) return;
       try {
-        if (JSON.parse(m).status !== 'no_fix') lastForwarded = Date.now();
+        const v = JSON.parse(m);
+        if (v.status && v.status !== 'no_fix') lastForwarded = Date.now();
       } catch (e) { /* */ }
       ws.send(m);
     });
@@ -189,5 +190,50 @@ run(async (browser) => {
   await frozen.waitForFunction(() => window.digsight.operator.guidance !== 'none', null, { timeout: 10000 });
   check(connections >= 2, 'the view reconnected by itself and shows guidance again', `${connections} connections`);
   await frozen.close();
+
+  // ---- the network delays every message 600 ms: Fixes keep coming, each stamped fresh when
+  // sent; only the server's clock, learnt over the stream, shows how old they are ----
+  const late = await browser.context.newPage();
+  late.on('console', (m) => m.type() === 'error' && browser.errors.push(`late: console error: ${m.text()}`));
+  late.on('pageerror', (e) => browser.errors.push(`late: page error: ${e.message}`));
+  let delayMs = 0;
+  let lastDue = 0;
+  let delivered = 0;
+  await late.routeWebSocket(/\/api\/stream/, (ws) => {
+    const server = ws.connectToServer();
+    server.onMessage((m) => {
+      // In order, as a congested link delivers them.
+      const due = Math.max(Date.now() + delayMs, lastDue);
+      lastDue = due;
+      setTimeout(() => {
+        ws.send(m);
+        delivered += 1;
+      }, due - Date.now());
+    });
+  });
+  await late.goto(`${base}/`);
+  await late.waitForFunction(() => window.digsight && window.digsight.operator.guidance !== 'none', null, { timeout: 20000 });
+  await sleep(2500); // a pong or two: the server's clock is known
+  delayMs = 600;
+  const delayedAt = Date.now();
+  await late.waitForFunction(() => window.digsight.operator.guidance === 'none', null, { timeout: 5000, polling: 10 });
+  const deliveredBefore = delivered;
+  let guidedSamples = 0;
+  let reasons = [];
+  for (let i = 0; i < 25; i += 1) {
+    await sleep(100);
+    const s = await late.evaluate(() => ({ g: window.digsight.operator.guidance, r: window.digsight.operator.reasons }));
+    if (s.g !== 'none') guidedSamples += 1;
+    reasons = s.r;
+  }
+  const arrived = delivered - deliveredBefore;
+  console.log(`     delay on at +0 ms; over the next 2.5 s ${arrived} messages arrived 600 ms late; guidance shown in ${guidedSamples} of 25 samples (${reasons.map((r) => r.message).join('; ')})`);
+  check(guidedSamples === 0 && arrived >= 10, 'Fixes arriving 600 ms late (limit 250 ms) keep NO GUIDANCE up, though each looks fresh by its age_s', `${guidedSamples} samples showed guidance, ${arrived} arrived`);
+  check(reasons.some((r) => r.code === 'stale'), 'the reason is stale', JSON.stringify(reasons));
+  await shot(late, shots, 'operator-no-guidance-late-network-1280x800');
+  delayMs = 0;
+  await late.waitForFunction(() => window.digsight.operator.guidance !== 'none', null, { timeout: 10000 });
+  check(true, 'guidance returns by itself when the delay ends', `${Date.now() - delayedAt} ms after the delay began`);
+  await late.close();
   await page.close();
 });

@@ -33,9 +33,9 @@ async function pollStatus() {
 
 await Promise.all([loadDesign(), pollStatus()]);
 new LiveStream(document.body.dataset.stream || '/api/stream', {
-  onFix: (fix, at) => {
+  onFix: (fix, at, clock) => {
     if (fix.design && fix.design.name !== designName) loadDesign();
-    view.showFix(fix, at);
+    view.showFix(fix, at, clock);
   },
   onState: (state, retry) => view.setConnection(state, retry),
 }).start();

@@ -139,9 +139,12 @@ export class OperatorView {
     this.state.tooth = this.tooth;
   }
 
-  /** A Fix from the stream (live) or the recording (replay), received at `at` (performance.now()). */
-  showFix(fix, at = performance.now()) {
-    this.last = { fix, at };
+  /**
+   * A Fix from the stream (live) or the recording (replay), received at `at` (performance.now()),
+   * with the live stream's ServerClock if there is one.
+   */
+  showFix(fix, at = performance.now(), clock = null) {
+    this.last = { fix, at, clock };
     this.state.fixes += 1;
     this.state.lastFixEpochMs = Date.now();
     if (guided(fix)) {
@@ -163,9 +166,16 @@ export class OperatorView {
     this.renderAge();
   }
 
+  /**
+   * The Fix's age now: its age when sent plus the time since it arrived, or — once the server's
+   * clock is known — its age from its capture time, if that is more: a Fix that waited in the
+   * network's buffers arrives looking fresh by the first measure only.
+   */
   ageS() {
     if (!this.last) return null;
-    return (this.last.fix.age_s || 0) + (performance.now() - this.last.at) / 1000;
+    const sinceSent = (this.last.fix.age_s || 0) + (performance.now() - this.last.at) / 1000;
+    const sinceCapture = this.last.clock ? this.last.clock.ageOf(this.last.fix.time) : null;
+    return sinceCapture === null ? sinceSent : Math.max(sinceSent, sinceCapture);
   }
 
   reasonsNow() {

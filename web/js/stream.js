@@ -1,6 +1,60 @@
 // The live WebSocket of Fixes, reconnecting by itself (back-off 0.25 s doubling to 4 s), and the
 // replay WebSocket of a recorded session. Both hand each parsed Fix to `onFix` with the time it
-// was received (performance.now(), ms).
+// was received (performance.now(), ms); the live one also with its ServerClock.
+
+/** How often the live stream asks the server for its clock. */
+const PING_MS = 2000;
+/** A clock sample is trusted this long (s): the two clocks drift apart by only ppm. */
+const SAMPLE_LIFE_S = 60;
+
+/**
+ * The server's clock as seen from this tablet, learnt over the stream's own WebSocket the way
+ * NTP does it: a ping carries our time t0, the pong the server's time S; with t3 our time at
+ * the pong, the offset is S − (t0 + t3) / 2, good to ± (t3 − t0) / 2. The tightest sample of
+ * the last minute is used. With it a Fix's age is measured from its capture time, so the time
+ * it waited in a congested network's buffers counts — which `age_s`, stamped when the server
+ * sent it, cannot see.
+ */
+export class ServerClock {
+  constructor() {
+    this.samples = [];
+  }
+
+  static localS() {
+    return (performance.timeOrigin + performance.now()) / 1000;
+  }
+
+  ping() {
+    return JSON.stringify({ ping: ServerClock.localS() });
+  }
+
+  /** A pong from the server; false if the message is not one. */
+  pong(message) {
+    if (!message || typeof message.pong !== 'number' || typeof message.server_time !== 'number') return false;
+    const t3 = ServerClock.localS();
+    const t0 = message.pong;
+    if (!(t3 >= t0)) return true;
+    this.samples.push({ at: t3, offset: message.server_time - (t0 + t3) / 2, halfRtt: (t3 - t0) / 2 });
+    this.samples = this.samples.filter((x) => t3 - x.at < SAMPLE_LIFE_S);
+    return true;
+  }
+
+  best() {
+    const now = ServerClock.localS();
+    let best = null;
+    for (const x of this.samples) {
+      if (now - x.at < SAMPLE_LIFE_S && (!best || x.halfRtt < best.halfRtt)) best = x;
+    }
+    return best;
+  }
+
+  /** The most a Fix captured at `time` (server clock, s) can be aged now (s); null before a pong. */
+  ageOf(time) {
+    const b = this.best();
+    if (!b || typeof time !== 'number') return null;
+    return ServerClock.localS() + b.offset - time + b.halfRtt;
+  }
+}
 
 export class LiveStream {
   /**
@@ -17,6 +71,8 @@ export class LiveStream {
     this.stopped = false;
     this.reconnects = 0;
     this.timer = null;
+    this.clock = new ServerClock();
+    this.pinger = null;
   }
 
   url() {
@@ -33,6 +89,7 @@ export class LiveStream {
   stop() {
     this.stopped = true;
     clearTimeout(this.timer);
+    clearInterval(this.pinger);
     if (this.ws) this.ws.close();
   }
 
@@ -49,6 +106,10 @@ export class LiveStream {
     ws.onopen = () => {
       this.delay = 250;
       this.onState('open');
+      const ping = () => ws.readyState === WebSocket.OPEN && ws.send(this.clock.ping());
+      ping();
+      clearInterval(this.pinger);
+      this.pinger = setInterval(ping, PING_MS);
     };
     ws.onmessage = (e) => {
       const at = performance.now();
@@ -58,10 +119,12 @@ export class LiveStream {
       } catch (err) {
         return;
       }
-      this.onFix(fix, at);
+      if (this.clock.pong(fix)) return;
+      this.onFix(fix, at, this.clock);
     };
     ws.onerror = () => {}; // onclose follows; the state says it
     ws.onclose = () => {
+      clearInterval(this.pinger);
       if (this.ws === ws) this.ws = null;
       if (!this.stopped) this.retry();
     };

@@ -155,6 +155,25 @@ pub struct ServeArgs {
     /// `rerun+http://127.0.0.1:9876/proxy` (overrides the site's `[rerun] connect`).
     #[arg(long)]
     pub rerun: Option<String>,
+    /// A file whose first line is the operator token: it opens the operator actions (switching
+    /// the design, deleting sessions, settings) besides every read. Or DIGSIGHT_OPERATOR_TOKEN.
+    /// Without one, operator actions are refused.
+    #[arg(long)]
+    pub operator_token_file: Option<PathBuf>,
+    /// A file whose first line is the viewer token: it opens the views, the stream and the
+    /// sessions, read-only. Or DIGSIGHT_VIEWER_TOKEN. Without one, reads are open, which is
+    /// allowed only when --bind is a loopback address.
+    #[arg(long)]
+    pub viewer_token_file: Option<PathBuf>,
+    /// Serve HTTPS with this certificate chain (PEM, leaf first); needs --tls-key.
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The private key (PEM) of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// At most this many WebSocket clients (live stream and replays together).
+    #[arg(long, default_value_t = 64)]
+    pub max_stream_clients: usize,
 }
 
 #[derive(Debug, Args)]

@@ -122,19 +122,71 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         started: Instant::now(),
         sessions,
         stream_clients: Arc::default(),
+        stream_slots: Arc::new(tokio::sync::Semaphore::new(args.max_stream_clients)),
+    };
+    let listening = server::Listening {
+        bind: args.bind,
+        web: args.web.clone().unwrap_or_else(default_web),
+        access: access(args)?,
+        tls: args.tls_cert.clone().zip(args.tls_key.clone()),
     };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .context("starting the async runtime")?;
-    let served = runtime.block_on(server::serve(
-        state,
-        args.bind,
-        args.web.clone().unwrap_or_else(default_web),
-    ));
+    let served = runtime.block_on(server::serve(state, listening));
     running.stop();
     served
+}
+
+/// The tokens, from their files or the environment; and the rule that a server reachable from
+/// other machines never serves without a viewer token.
+fn access(args: &ServeArgs) -> anyhow::Result<server::Access> {
+    let operator = token(
+        args.operator_token_file.as_deref(),
+        "DIGSIGHT_OPERATOR_TOKEN",
+    )?;
+    let viewer = token(args.viewer_token_file.as_deref(), "DIGSIGHT_VIEWER_TOKEN")?;
+    if let (Some(o), Some(v)) = (&operator, &viewer)
+        && o.same_as(v)
+    {
+        bail!(
+            "the operator and viewer tokens are the same: a viewer could then act as the operator"
+        );
+    }
+    if !args.bind.ip().is_loopback() && viewer.is_none() {
+        bail!(
+            "--bind {}: this address is reachable from other machines, so a viewer token is \
+             needed (--viewer-token-file or DIGSIGHT_VIEWER_TOKEN; README, \"Access\")",
+            args.bind
+        );
+    }
+    if !args.bind.ip().is_loopback() && args.tls_cert.is_none() {
+        eprintln!(
+            "warning: --bind {} without --tls-cert: tokens and guidance cross the network unencrypted",
+            args.bind
+        );
+    }
+    if operator.is_none() {
+        eprintln!(
+            "digsight: no operator token: operator actions (design switch, session delete) are refused"
+        );
+    }
+    Ok(server::Access {
+        operator,
+        viewer,
+        secure_cookies: false,
+    })
+}
+
+fn token(file: Option<&Path>, variable: &str) -> anyhow::Result<Option<server::Token>> {
+    let token = match (file, std::env::var(variable)) {
+        (Some(path), _) => server::Token::from_file(path),
+        (None, Ok(text)) => server::Token::new(&text, variable),
+        (None, Err(_)) => return Ok(None),
+    };
+    token.map(Some).map_err(anyhow::Error::msg)
 }
 
 /// The Rerun visualiser, if there is anywhere to send it: a viewer, or the session's

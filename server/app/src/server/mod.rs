@@ -6,7 +6,9 @@
 //! as-built CSV, `.rrd`, export, Fixes and events of a span, WebSocket replay), `/metrics`, and
 //! the static `web/` views (operator `/`, `/supervisor/`, `/review/`).
 
+mod access;
 pub mod design;
+mod listen;
 mod metrics;
 mod sessions;
 mod stream;
@@ -28,6 +30,7 @@ use tower_http::services::ServeDir;
 use tower_http::set_header::SetResponseHeaderLayer;
 
 use crate::pipeline::Published;
+pub use access::{Access, Token};
 
 /// What every handler can read.
 #[derive(Clone)]
@@ -43,9 +46,31 @@ pub struct AppState {
     pub sessions: Option<crate::recorder::SessionStore>,
     /// The live stream's clients: connected now, and dropped for not taking their Fixes.
     pub stream_clients: Arc<stream::ClientCounts>,
+    /// One permit per open WebSocket (live stream or replay): past the cap, a new one gets 503.
+    pub stream_slots: Arc<tokio::sync::Semaphore>,
 }
 
-pub fn router(state: AppState, web: PathBuf) -> Router {
+/// How the server is reached and who may use it.
+pub struct Listening {
+    pub bind: SocketAddr,
+    pub web: PathBuf,
+    pub access: Access,
+    /// Certificate chain and private key (PEM), for HTTPS.
+    pub tls: Option<(PathBuf, PathBuf)>,
+}
+
+/// No request the views or tools make has a body near this; larger ones get 413.
+const MAX_REQUEST_BODY: usize = 64 * 1024;
+/// A request's handler must answer within this (streams and downloads answer at once and
+/// then stream their bodies, which this does not cut).
+const REQUEST_DEADLINE: Duration = Duration::from_secs(10);
+
+pub fn router(state: AppState, web: PathBuf, access: Access) -> Router {
+    let access = Arc::new(access);
+    let login = Router::new()
+        .route("/api/login", get(access::login_link).post(access::login))
+        .route("/api/logout", axum::routing::post(access::logout))
+        .with_state(access.clone());
     let api = Router::new()
         .route("/api/health", get(health))
         .route("/api/status", get(status))
@@ -77,6 +102,17 @@ pub fn router(state: AppState, web: PathBuf) -> Router {
             HeaderValue::from_static("public, max-age=300"),
         ));
     api.merge(static_files)
+        .with_state(state)
+        .merge(login)
+        .layer(axum::extract::DefaultBodyLimit::max(MAX_REQUEST_BODY))
+        .layer(tower_http::timeout::TimeoutLayer::with_status_code(
+            axum::http::StatusCode::REQUEST_TIMEOUT,
+            REQUEST_DEADLINE,
+        ))
+        .layer(axum::middleware::from_fn_with_state(
+            access,
+            access::require,
+        ))
         // Archives and recordings are compressed already: gzip would only spend the CPU.
         .layer(
             CompressionLayer::new().compress_when(
@@ -85,31 +121,33 @@ pub fn router(state: AppState, web: PathBuf) -> Router {
                     .and(NotForContentType::const_new("application/octet-stream")),
             ),
         )
-        .with_state(state)
 }
 
 /// Binds (printing the address, so that scripts and tests can find an ephemeral port) and
 /// serves until the process is stopped.
-pub async fn serve(state: AppState, bind: SocketAddr, web: PathBuf) -> anyhow::Result<()> {
+pub async fn serve(state: AppState, listening: Listening) -> anyhow::Result<()> {
+    let Listening {
+        bind,
+        web,
+        mut access,
+        tls,
+    } = listening;
+    let tls = tls
+        .map(|(cert, key)| listen::tls_acceptor(&cert, &key))
+        .transpose()?;
+    access.secure_cookies = tls.is_some();
     let listener = tokio::net::TcpListener::bind(bind)
         .await
         .with_context(|| format!("cannot listen on {bind}"))?;
     let addr = listener.local_addr()?;
-    println!("digsight: serving on http://{addr}");
-    let (stopping, mut stopped) = tokio::sync::watch::channel(false);
-    let server = axum::serve(listener, router(state, web)).with_graceful_shutdown(async move {
+    println!("digsight: serving on {}", listen::url(addr, tls.is_some()));
+    let (stopping, stopped) = tokio::sync::watch::channel(false);
+    tokio::spawn(async move {
         stop_signal().await;
         let _ = stopping.send(true);
     });
-    // Open WebSockets would hold a graceful shutdown forever: they get a moment, no more.
-    let grace = async move {
-        let _ = stopped.wait_for(|s| *s).await;
-        tokio::time::sleep(SHUTDOWN_GRACE).await;
-    };
-    tokio::select! {
-        served = server => served.context("the server stopped"),
-        () = grace => Ok(()),
-    }
+    let app = router(state, web, access);
+    listen::serve(listener, tls, app, stopped, SHUTDOWN_GRACE).await
 }
 
 /// How long open connections get to finish once the server is told to stop.

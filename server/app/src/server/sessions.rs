@@ -214,7 +214,14 @@ pub async fn replay(
         return refuse(StatusCode::BAD_REQUEST, "speed must be in (0, 100]".into());
     }
     let from = query.from.unwrap_or(0.0).max(0.0);
-    ws.on_upgrade(move |socket| play(socket, dir, speed, from))
+    let slot = match super::stream::slot(&state) {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
+    ws.on_upgrade(move |socket| async move {
+        play(socket, dir, speed, from).await;
+        drop(slot);
+    })
 }
 
 /// Sends the recorded Fixes, each after the recorded gap to the previous one divided by the

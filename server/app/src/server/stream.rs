@@ -4,15 +4,22 @@
 //! stalled, a camera stopped, the source ended), the stream sends `no_fix` with the reason
 //! `stale` within one tick of the limit, and again every `STALE_REPEAT` while it lasts, so a
 //! client is never left showing an old number as if it were current.
+//!
+//! A client may send `{"ping": T}` (T: its own clock, any unit); the answer `{"pong": T,
+//! "server_time": S}` (S: this server's clock, s since the Unix epoch) lets it learn the offset
+//! between the clocks, and so measure each Fix's age from its capture `time` — counting the
+//! time the Fix waited in network buffers, which `age_s` (stamped at sending) cannot see.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
-use axum::response::Response;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
 use digsight_guidance::fix::{Fix, Reason, ReasonCode};
 use serde::Deserialize;
+use tokio::sync::OwnedSemaphorePermit;
 
 use super::AppState;
 use crate::pipeline::now_s;
@@ -54,19 +61,40 @@ pub struct StreamQuery {
     max_hz: Option<f64>,
 }
 
+/// A WebSocket slot, or the 503 that says the server has as many as it takes.
+pub fn slot(state: &AppState) -> Result<OwnedSemaphorePermit, Response> {
+    state.stream_slots.clone().try_acquire_owned().map_err(|_| {
+        let message = "the server has as many WebSocket clients as it takes; try again later";
+        (
+            StatusCode::SERVICE_UNAVAILABLE,
+            axum::Json(serde_json::json!({ "error": message })),
+        )
+            .into_response()
+    })
+}
+
 pub async fn stream(
     ws: WebSocketUpgrade,
     Query(query): Query<StreamQuery>,
     State(state): State<AppState>,
 ) -> Response {
+    let slot = match slot(&state) {
+        Ok(s) => s,
+        Err(r) => return r,
+    };
     let min_interval = query
         .max_hz
         .filter(|hz| hz.is_finite() && *hz > 0.0)
         .map(|hz| Duration::from_secs_f64(1.0 / hz));
-    ws.on_upgrade(move |socket| run(socket, state, min_interval))
+    ws.on_upgrade(move |socket| run(socket, state, min_interval, slot))
 }
 
-async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Duration>) {
+async fn run(
+    mut socket: WebSocket,
+    state: AppState,
+    min_interval: Option<Duration>,
+    _slot: OwnedSemaphorePermit,
+) {
     let counts = &state.stream_clients;
     let _connected = Connected::new(counts);
     let mut fixes = state.published.fix.clone();
@@ -100,7 +128,7 @@ async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Durati
                 let mut fix = (*fix).clone();
                 sequence += 1;
                 fix.stamp(now, sequence, max_age);
-                if send(&mut socket, &fix, counts).await.is_err() {
+                if send(&mut socket, &json(&fix), counts).await.is_err() {
                     break;
                 }
                 last_fix_sent = Some(Instant::now());
@@ -124,7 +152,7 @@ async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Durati
                 let mut notice = Fix::no_fix(now, frame, vec![Reason::new(ReasonCode::Stale, message)]);
                 sequence += 1;
                 notice.sequence = sequence;
-                if send(&mut socket, &notice, counts).await.is_err() {
+                if send(&mut socket, &json(&notice), counts).await.is_err() {
                     break;
                 }
                 last_stale_sent = Some(Instant::now());
@@ -132,6 +160,13 @@ async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Durati
             message = socket.recv() => {
                 match message {
                     None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                    Some(Ok(Message::Text(text))) => {
+                        if let Some(pong) = pong(&text)
+                            && send(&mut socket, &pong, counts).await.is_err()
+                        {
+                            break;
+                        }
+                    }
                     Some(Ok(_)) => {}
                 }
             }
@@ -139,10 +174,21 @@ async fn run(mut socket: WebSocket, state: AppState, min_interval: Option<Durati
     }
 }
 
+fn json(fix: &Fix) -> String {
+    serde_json::to_string(fix).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+}
+
+/// The answer to a client's `{"ping": T}`; None for anything else a client says.
+fn pong(text: &str) -> Option<String> {
+    let message: serde_json::Value = serde_json::from_str(text).ok()?;
+    let ping = message.get("ping")?.as_f64()?;
+    Some(serde_json::json!({ "pong": ping, "server_time": now_s() }).to_string())
+}
+
 /// Sends one message; Err (the client is then dropped) if it fails or the client has not taken
 /// it within [`SEND_TIMEOUT`].
-async fn send(socket: &mut WebSocket, fix: &Fix, counts: &ClientCounts) -> Result<(), ()> {
-    let text = serde_json::to_string(fix).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"));
+async fn send(socket: &mut WebSocket, text: &str, counts: &ClientCounts) -> Result<(), ()> {
+    let text = text.to_string();
     match tokio::time::timeout(SEND_TIMEOUT, socket.send(Message::Text(text.into()))).await {
         Ok(Ok(())) => Ok(()),
         Ok(Err(_)) => Err(()),
