@@ -1,6 +1,8 @@
-//! Load on the stream (issue 8, item 4): 50 WebSocket clients, half of them never reading, on the
-//! real server playing simulated frames at 10 Hz. The readers keep their rate, the estimator
-//! keeps its own, memory stays put, and every non-reader is dropped (its send waited 2 s once
+//! Load on the stream (issue 8, item 4): 50 WebSocket clients on the real server playing
+//! simulated frames at 10 Hz — 10 reading everything, 15 reading one message every 400 ms (10
+//! of them with flow control, `?ack=1`) and 25 never reading. The readers keep their rate, the
+//! slow readers with flow control skip Fixes and read fresh ones, the estimator keeps its rate,
+//! memory stays put, and every non-reader is dropped (its send waited 2 s once
 //! the connection's small send buffer had filled) — it never holds Fixes that would reach it
 //! late looking fresh.
 
@@ -72,6 +74,61 @@ fn metric(addr: SocketAddr, name: &str) -> f64 {
         .unwrap_or_else(|| panic!("{name} in {text}"))
 }
 
+/// A slow reader takes one message this often.
+const SLOW: Duration = Duration::from_millis(400);
+
+#[derive(Debug)]
+struct Read {
+    /// Fixes with teeth taken.
+    guided: usize,
+    /// The oldest any message was (capture time to being read), s.
+    oldest_s: f64,
+}
+
+/// Reads the stream for `measure`, every message or one per `pace`, acknowledging each when
+/// the path asks for flow control.
+async fn read(addr: SocketAddr, path: &str, measure: Duration, pace: Option<Duration>) -> Read {
+    use futures_util::SinkExt;
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}{path}"))
+        .await
+        .unwrap();
+    let acks = path.contains("ack=");
+    let until = Instant::now() + measure;
+    let mut read = Read {
+        guided: 0,
+        oldest_s: 0.0,
+    };
+    loop {
+        if let Some(pace) = pace {
+            tokio::time::sleep(pace).await;
+        }
+        // A backlog is always ready to read: the clock, not a timeout, ends the measurement.
+        let Some(left) = until.checked_duration_since(Instant::now()) else {
+            break;
+        };
+        let Ok(Some(Ok(m))) = tokio::time::timeout(left, ws.next()).await else {
+            break;
+        };
+        let tokio_tungstenite::tungstenite::Message::Text(t) = m else {
+            continue;
+        };
+        let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs_f64();
+        read.oldest_s = read.oldest_s.max(now - v["time"].as_f64().unwrap());
+        read.guided += usize::from(!v["teeth"].is_null());
+        if acks {
+            let ack = serde_json::json!({ "ack": v["sequence"] }).to_string();
+            ws.send(tokio_tungstenite::tungstenite::Message::Text(ack.into()))
+                .await
+                .unwrap();
+        }
+    }
+    read
+}
+
 fn rss_mb(pid: u32) -> f64 {
     std::fs::read_to_string(format!("/proc/{pid}/status"))
         .unwrap()
@@ -83,7 +140,7 @@ fn rss_mb(pid: u32) -> f64 {
 }
 
 #[test]
-fn fifty_clients_half_never_reading_slow_neither_the_readers_nor_the_estimator() {
+fn fifty_clients_slow_or_never_reading_slow_neither_the_readers_nor_the_estimator() {
     let dir = tempfile::tempdir().unwrap();
     let frames = dir.path().join("frames");
     render_sim(&repo("config/sim-site.toml"), 12, "10", &frames);
@@ -96,36 +153,27 @@ fn fifty_clients_half_never_reading_slow_neither_the_readers_nor_the_estimator()
 
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let measure = Duration::from_secs(8);
-    let counts: Vec<usize> = runtime.block_on(async move {
-        let readers: Vec<_> = (0..25)
-            .map(|_| {
-                tokio::spawn(async move {
-                    let (mut ws, _) =
-                        tokio_tungstenite::connect_async(format!("ws://{addr}/api/stream"))
-                            .await
-                            .unwrap();
-                    let until = Instant::now() + measure;
-                    let mut guided = 0;
-                    while let Ok(Some(Ok(m))) = tokio::time::timeout(
-                        until.saturating_duration_since(Instant::now()),
-                        ws.next(),
-                    )
-                    .await
-                    {
-                        if let tokio_tungstenite::tungstenite::Message::Text(t) = m {
-                            let v: serde_json::Value = serde_json::from_str(&t).unwrap();
-                            guided += usize::from(!v["teeth"].is_null());
-                        }
-                    }
-                    guided
-                })
-            })
+    let (counts, slow_ack, slow_plain) = runtime.block_on(async move {
+        let readers: Vec<_> = (0..10)
+            .map(|_| tokio::spawn(read(addr, "/api/stream", measure, None)))
             .collect();
-        let mut counts = Vec::new();
+        let slow_ack: Vec<_> = (0..10)
+            .map(|_| tokio::spawn(read(addr, "/api/stream?ack=1", measure, Some(SLOW))))
+            .collect();
+        let slow_plain: Vec<_> = (0..5)
+            .map(|_| tokio::spawn(read(addr, "/api/stream", measure, Some(SLOW))))
+            .collect();
+        let mut out = (Vec::new(), Vec::new(), Vec::new());
         for r in readers {
-            counts.push(r.await.unwrap());
+            out.0.push(r.await.unwrap().guided);
         }
-        counts
+        for r in slow_ack {
+            out.1.push(r.await.unwrap());
+        }
+        for r in slow_plain {
+            out.2.push(r.await.unwrap());
+        }
+        out
     });
     let (_, status) = get(addr, "/api/status");
     let status: serde_json::Value = serde_json::from_str(&status).unwrap();
@@ -133,10 +181,21 @@ fn fifty_clients_half_never_reading_slow_neither_the_readers_nor_the_estimator()
     let dropped = metric(addr, "digsight_stream_clients_dropped_total");
     let rss_end = rss_mb(server.child.id());
     let slowest = *counts.iter().min().unwrap() as f64 / measure.as_secs_f64();
+    let worst_age = |r: &[Read]| r.iter().map(|r| r.oldest_s).fold(0.0, f64::max);
+    let fewest = slow_ack.iter().map(|r| r.guided).min().unwrap();
     println!(
-        "25 readers: slowest {slowest:.1} Fixes/s; estimator {estimate_hz:.1} Hz; {dropped} \
-         non-readers dropped; RSS {rss_start:.0} -> {rss_end:.0} MB"
+        "10 readers: slowest {slowest:.1} Fixes/s; 10 slow readers with ?ack=1: at least \
+         {fewest} Fixes each, the oldest {:.2} s old when read; 5 slow readers without: the \
+         oldest {:.2} s old; estimator {estimate_hz:.1} Hz; {dropped} non-readers dropped; RSS \
+         {rss_start:.0} -> {rss_end:.0} MB",
+        worst_age(&slow_ack),
+        worst_age(&slow_plain)
     );
+    // Slow readers with flow control skip Fixes and read fresh ones; without it they fall
+    // behind through buffers (the operator view's clock check is what catches that).
+    assert!(fewest >= 10, "{slow_ack:?}");
+    assert!(worst_age(&slow_ack) < 0.8, "{slow_ack:?}");
+    assert!(worst_age(&slow_plain) > 2.0, "{slow_plain:?}");
     assert!(slowest > 8.0, "{counts:?}");
     assert!(estimate_hz > 8.5, "{estimate_hz}");
     assert_eq!(dropped, 25.0, "every non-reader is dropped within the 9 s");

@@ -207,7 +207,7 @@ run(async (browser) => {
       lastDue = due;
       setTimeout(() => {
         ws.send(m);
-        delivered += 1;
+        if (!m.includes('"pong"')) delivered += 1;
       }, due - Date.now());
     });
   });
@@ -227,8 +227,8 @@ run(async (browser) => {
     reasons = s.r;
   }
   const arrived = delivered - deliveredBefore;
-  console.log(`     delay on at +0 ms; over the next 2.5 s ${arrived} messages arrived 600 ms late; guidance shown in ${guidedSamples} of 25 samples (${reasons.map((r) => r.message).join('; ')})`);
-  check(guidedSamples === 0 && arrived >= 10, 'Fixes arriving 600 ms late (limit 250 ms) keep NO GUIDANCE up, though each looks fresh by its age_s', `${guidedSamples} samples showed guidance, ${arrived} arrived`);
+  console.log(`     delay on at +0 ms; over the next 2.5 s ${arrived} Fixes and notices arrived 600 ms late (2 in flight at a time: the page acknowledges each); guidance shown in ${guidedSamples} of 25 samples (${reasons.map((r) => r.message).join('; ')})`);
+  check(guidedSamples === 0 && arrived >= 5, 'Fixes arriving 600 ms late (limit 250 ms) keep NO GUIDANCE up, though each looks fresh by its age_s', `${guidedSamples} samples showed guidance, ${arrived} arrived`);
   check(reasons.some((r) => r.code === 'stale'), 'the reason is stale', JSON.stringify(reasons));
   await shot(late, shots, 'operator-no-guidance-late-network-1280x800');
   delayMs = 0;

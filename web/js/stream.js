@@ -2,8 +2,16 @@
 // replay WebSocket of a recorded session. Both hand each parsed Fix to `onFix` with the time it
 // was received (performance.now(), ms); the live one also with its ServerClock.
 
-/** How often the live stream asks the server for its clock. */
-const PING_MS = 2000;
+/** Messages the server may have in flight to this page before it waits for an ack. */
+const ACK_WINDOW = 2;
+/**
+ * With no Fix or notice for this long on an open socket (the server sends one at least every
+ * 200 ms), the connection is given up and made anew: a link that died without closing, or a
+ * stream stuck on lost acks, heals itself instead of waiting minutes for TCP.
+ */
+const SILENCE_MS = 3000;
+/** How often the live stream asks the server for its clock, and checks for silence. */
+const PING_MS = 1000;
 /** A clock sample is trusted this long (s): the two clocks drift apart by only ppm. */
 const SAMPLE_LIFE_S = 60;
 
@@ -77,7 +85,10 @@ export class LiveStream {
 
   url() {
     const scheme = location.protocol === 'https:' ? 'wss' : 'ws';
-    return `${scheme}://${location.host}${this.path}`;
+    // Flow control: the server keeps at most ACK_WINDOW messages unacknowledged, so a busy
+    // tablet skips Fixes rather than reading old ones out of its buffers.
+    const sep = this.path.includes('?') ? '&' : '?';
+    return `${scheme}://${location.host}${this.path}${sep}ack=${ACK_WINDOW}`;
   }
 
   start() {
@@ -106,7 +117,15 @@ export class LiveStream {
     ws.onopen = () => {
       this.delay = 250;
       this.onState('open');
-      const ping = () => ws.readyState === WebSocket.OPEN && ws.send(this.clock.ping());
+      this.lastHeard = performance.now();
+      const ping = () => {
+        if (ws.readyState !== WebSocket.OPEN) return;
+        if (performance.now() - this.lastHeard > SILENCE_MS) {
+          this.abandon(ws);
+          return;
+        }
+        ws.send(this.clock.ping());
+      };
       ping();
       clearInterval(this.pinger);
       this.pinger = setInterval(ping, PING_MS);
@@ -120,7 +139,12 @@ export class LiveStream {
         return;
       }
       if (this.clock.pong(fix)) return;
+      this.lastHeard = at;
       this.onFix(fix, at, this.clock);
+      // Taken (and drawn): the next may come.
+      if (typeof fix.sequence === 'number' && ws.readyState === WebSocket.OPEN) {
+        ws.send(JSON.stringify({ ack: fix.sequence }));
+      }
     };
     ws.onerror = () => {}; // onclose follows; the state says it
     ws.onclose = () => {
@@ -128,6 +152,20 @@ export class LiveStream {
       if (this.ws === ws) this.ws = null;
       if (!this.stopped) this.retry();
     };
+  }
+
+  /** Gives up a connection that has gone silent, without waiting for its closing handshake. */
+  abandon(ws) {
+    ws.onclose = null;
+    ws.onmessage = null;
+    clearInterval(this.pinger);
+    try {
+      ws.close();
+    } catch (e) {
+      /* already closing */
+    }
+    if (this.ws === ws) this.ws = null;
+    if (!this.stopped) this.retry();
   }
 
   retry() {

@@ -9,6 +9,11 @@
 //! "server_time": S}` (S: this server's clock, s since the Unix epoch) lets it learn the offset
 //! between the clocks, and so measure each Fix's age from its capture `time` — counting the
 //! time the Fix waited in network buffers, which `age_s` (stamped at sending) cannot see.
+//!
+//! With `?ack=N` a client has flow control: it acknowledges each message it has taken with
+//! `{"ack": sequence}`, and at most N messages are ever unacknowledged. A client that reads
+//! slowly then gets the newest Fix each time it is ready — it skips Fixes rather than falling
+//! behind through buffers (which, on the client's side, no server can see filling).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
@@ -59,7 +64,12 @@ impl Drop for Connected<'_> {
 pub struct StreamQuery {
     /// At most this many Fixes per second (stale notices are never thinned).
     max_hz: Option<f64>,
+    /// Flow control: at most this many messages not yet acknowledged (`{"ack": sequence}`).
+    ack: Option<u64>,
 }
+
+/// The most unacknowledged messages a client may ask for.
+const MAX_WINDOW: u64 = 16;
 
 /// A WebSocket slot, or the 503 that says the server has as many as it takes.
 pub fn slot(state: &AppState) -> Result<OwnedSemaphorePermit, Response> {
@@ -78,6 +88,14 @@ pub async fn stream(
     Query(query): Query<StreamQuery>,
     State(state): State<AppState>,
 ) -> Response {
+    if query.ack.is_some_and(|w| !(1..=MAX_WINDOW).contains(&w)) {
+        let message = format!("ack: expected a window of 1 to {MAX_WINDOW} messages");
+        return (
+            StatusCode::BAD_REQUEST,
+            axum::Json(serde_json::json!({ "error": message })),
+        )
+            .into_response();
+    }
     let slot = match slot(&state) {
         Ok(s) => s,
         Err(r) => return r,
@@ -86,26 +104,35 @@ pub async fn stream(
         .max_hz
         .filter(|hz| hz.is_finite() && *hz > 0.0)
         .map(|hz| Duration::from_secs_f64(1.0 / hz));
-    ws.on_upgrade(move |socket| run(socket, state, min_interval, slot))
+    ws.on_upgrade(move |socket| run(socket, state, min_interval, query.ack, slot))
 }
 
 async fn run(
-    mut socket: WebSocket,
+    socket: WebSocket,
     state: AppState,
     min_interval: Option<Duration>,
+    window: Option<u64>,
     _slot: OwnedSemaphorePermit,
 ) {
     let counts = &state.stream_clients;
     let _connected = Connected::new(counts);
     let mut fixes = state.published.fix.clone();
-    let max_age = state.max_fix_age.as_secs_f64();
-    let mut sequence = 0u64;
-    let mut last_fix_sent: Option<Instant> = None;
-    let mut last_stale_sent: Option<Instant> = None;
+    let mut client = Client {
+        socket,
+        counts,
+        max_age: state.max_fix_age.as_secs_f64(),
+        min_interval,
+        window,
+        sequence: 0,
+        acked: 0,
+        held: false,
+        last_fix_sent: None,
+        last_stale_sent: None,
+    };
     let mut source_open = true;
     let mut tick = tokio::time::interval(TICK);
     loop {
-        tokio::select! {
+        let went = tokio::select! {
             changed = fixes.changed(), if source_open => {
                 if changed.is_err() {
                     // The pipeline ended (a frame folder played out): only stale notices now.
@@ -113,76 +140,146 @@ async fn run(
                     continue;
                 }
                 let Some(fix) = fixes.borrow_and_update().clone() else { continue };
-                let due = match (min_interval, last_fix_sent) {
-                    (Some(min), Some(last)) => last.elapsed() >= min,
-                    _ => true,
-                };
-                if !due {
-                    continue;
-                }
-                let now = now_s();
-                if fix.is_stale(now, max_age) {
-                    // Never a number that is already too old: the tick says `stale` instead.
-                    continue;
-                }
-                let mut fix = (*fix).clone();
-                sequence += 1;
-                fix.stamp(now, sequence, max_age);
-                if send(&mut socket, &json(&fix), counts).await.is_err() {
-                    break;
-                }
-                last_fix_sent = Some(Instant::now());
-                last_stale_sent = None;
+                client.offer(&fix).await
             }
             _ = tick.tick() => {
                 let latest = fixes.borrow().clone();
-                let now = now_s();
-                let age = latest.as_ref().map(|f| now - f.time);
-                if age.is_some_and(|a| a <= max_age) {
-                    continue;
-                }
-                if last_stale_sent.is_some_and(|t| t.elapsed() < STALE_REPEAT) {
-                    continue;
-                }
-                let message = match age {
-                    Some(a) => format!("no valid fix for {:.0} ms (limit {:.0} ms)", a * 1e3, max_age * 1e3),
-                    None => "no fix yet".to_string(),
-                };
-                let frame = latest.as_ref().map_or(0, |f| f.frame);
-                let mut notice = Fix::no_fix(now, frame, vec![Reason::new(ReasonCode::Stale, message)]);
-                sequence += 1;
-                notice.sequence = sequence;
-                if send(&mut socket, &json(&notice), counts).await.is_err() {
-                    break;
-                }
-                last_stale_sent = Some(Instant::now());
+                client.stale_notice(latest.as_deref()).await
             }
-            message = socket.recv() => {
-                match message {
-                    None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
-                    Some(Ok(Message::Text(text))) => {
-                        if let Some(pong) = pong(&text)
-                            && send(&mut socket, &pong, counts).await.is_err()
-                        {
-                            break;
-                        }
-                    }
-                    Some(Ok(_)) => {}
+            message = client.socket.recv() => match message {
+                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                Some(Ok(Message::Text(text))) => {
+                    let latest = fixes.borrow().clone();
+                    client.heard(&text, latest).await
+                }
+                Some(Ok(_)) => Ok(()),
+            },
+        };
+        if went.is_err() {
+            break;
+        }
+    }
+}
+
+/// What a client may say.
+enum ClientMessage {
+    /// `{"ping": T}`: answered with the server's clock.
+    Ping(f64),
+    /// `{"ack": N}`: every message up to sequence N has been taken.
+    Ack(u64),
+}
+
+impl ClientMessage {
+    fn parse(text: &str) -> Option<ClientMessage> {
+        let message: serde_json::Value = serde_json::from_str(text).ok()?;
+        if let Some(t) = message.get("ping").and_then(serde_json::Value::as_f64) {
+            return Some(ClientMessage::Ping(t));
+        }
+        message
+            .get("ack")
+            .and_then(serde_json::Value::as_u64)
+            .map(ClientMessage::Ack)
+    }
+}
+
+/// One client's stream: what it has been sent and, with flow control, what it has taken.
+struct Client<'a> {
+    socket: WebSocket,
+    counts: &'a ClientCounts,
+    max_age: f64,
+    min_interval: Option<Duration>,
+    window: Option<u64>,
+    sequence: u64,
+    acked: u64,
+    /// A Fix came while the window was full: the newest goes out with the next ack.
+    held: bool,
+    last_fix_sent: Option<Instant>,
+    last_stale_sent: Option<Instant>,
+}
+
+/// Err: the client is gone (or dropped for not taking its messages).
+type Sent = Result<(), ()>;
+
+impl Client<'_> {
+    fn window_full(&self) -> bool {
+        self.window
+            .is_some_and(|w| self.sequence.saturating_sub(self.acked) >= w)
+    }
+
+    /// Sends the newest Fix if it is due, not stale, and the client's window has room; a
+    /// client that reads slowly with flow control so skips Fixes instead of falling behind.
+    async fn offer(&mut self, fix: &Fix) -> Sent {
+        let due = match (self.min_interval, self.last_fix_sent) {
+            (Some(min), Some(last)) => last.elapsed() >= min,
+            _ => true,
+        };
+        let now = now_s();
+        // Never a number that is already too old: the tick says `stale` instead.
+        if !due || fix.is_stale(now, self.max_age) {
+            return Ok(());
+        }
+        if self.window_full() {
+            self.held = true;
+            return Ok(());
+        }
+        self.held = false;
+        let mut fix = fix.clone();
+        self.sequence += 1;
+        fix.stamp(now, self.sequence, self.max_age);
+        send(&mut self.socket, &json(&fix), self.counts).await?;
+        self.last_fix_sent = Some(Instant::now());
+        self.last_stale_sent = None;
+        Ok(())
+    }
+
+    /// `stale` while no Fix younger than the limit exists, every [`STALE_REPEAT`].
+    async fn stale_notice(&mut self, latest: Option<&Fix>) -> Sent {
+        let now = now_s();
+        let age = latest.map(|f| now - f.time);
+        let repeated_lately = self
+            .last_stale_sent
+            .is_some_and(|t| t.elapsed() < STALE_REPEAT);
+        // A client whose window is full is not taking messages; its own clock says stale.
+        if age.is_some_and(|a| a <= self.max_age) || repeated_lately || self.window_full() {
+            return Ok(());
+        }
+        let message = match age {
+            Some(a) => format!(
+                "no valid fix for {:.0} ms (limit {:.0} ms)",
+                a * 1e3,
+                self.max_age * 1e3
+            ),
+            None => "no fix yet".to_string(),
+        };
+        let frame = latest.map_or(0, |f| f.frame);
+        let mut notice = Fix::no_fix(now, frame, vec![Reason::new(ReasonCode::Stale, message)]);
+        self.sequence += 1;
+        notice.sequence = self.sequence;
+        send(&mut self.socket, &json(&notice), self.counts).await?;
+        self.last_stale_sent = Some(Instant::now());
+        Ok(())
+    }
+
+    async fn heard(&mut self, text: &str, latest: Option<std::sync::Arc<Fix>>) -> Sent {
+        match ClientMessage::parse(text) {
+            Some(ClientMessage::Ping(t)) => {
+                let pong = serde_json::json!({ "pong": t, "server_time": now_s() });
+                send(&mut self.socket, &pong.to_string(), self.counts).await
+            }
+            Some(ClientMessage::Ack(n)) => {
+                self.acked = self.acked.max(n.min(self.sequence));
+                match latest {
+                    Some(fix) if self.held => self.offer(&fix).await,
+                    _ => Ok(()),
                 }
             }
+            None => Ok(()),
         }
     }
 }
 
 fn json(fix: &Fix) -> String {
     serde_json::to_string(fix).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
-}
-
-/// The answer to a client's `{"ping": T}`; None for anything else a client says.
-fn pong(text: &str) -> Option<String> {
-    let message: serde_json::Value = serde_json::from_str(text).ok()?;
-    let ping = message.get("ping")?.as_f64()?;
-    Some(serde_json::json!({ "pong": ping, "server_time": now_s() }).to_string())
 }
 
 /// Sends one message; Err (the client is then dropped) if it fails or the client has not taken
