@@ -83,6 +83,14 @@ pub enum SimAction {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Render the prototype's fixed-distance scene (shared/scenes/prototype.md, layout A or B)
+    /// with the stick marker jittered per frame, as a frame folder with `truth.jsonl` (its true
+    /// pose and every tag's true corners) and `scene.json` (cameras, rig, boards): the frames of
+    /// the OpenCV comparison (bench/opencv).
+    Prototype(crate::commands::sim_prototype::PrototypeArgs),
+    /// Time the estimator compute-only on a frame folder decoded into memory: per frame
+    /// detection, refinement, solve and covariance, as JSON (bench/opencv).
+    Bench(crate::commands::sim_prototype::BenchArgs),
 }
 
 #[derive(Debug, Args)]

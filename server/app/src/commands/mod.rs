@@ -8,6 +8,7 @@ pub mod predict;
 pub mod serve;
 pub mod session;
 pub mod sim;
+pub mod sim_prototype;
 
 /// `digsight` with no arguments: DESIGN.md's contract is to serve the simulated excavator on
 /// http://127.0.0.1:8080.

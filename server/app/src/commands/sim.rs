@@ -40,6 +40,8 @@ pub fn run(args: &SimArgs) -> anyhow::Result<()> {
             format,
             out,
         ),
+        SimAction::Prototype(args) => super::sim_prototype::prototype(args),
+        SimAction::Bench(args) => super::sim_prototype::bench(args),
     }
 }
 

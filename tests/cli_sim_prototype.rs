@@ -1,0 +1,173 @@
+//! `digsight sim prototype` (the frames of the OpenCV comparison, bench/opencv) and `digsight
+//! sim bench` end to end: the folder is one `digsight estimate` reads, its truth is what the
+//! estimator finds within its own covariance, and bad requests are refused.
+
+mod common;
+
+use common::*;
+
+use nalgebra::{Matrix3, Vector3};
+
+fn json_lines(text: &str) -> Vec<serde_json::Value> {
+    text.lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect()
+}
+
+#[test]
+fn renders_the_prototype_at_10_m_and_the_estimator_finds_the_truth_within_3_sigma() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    let out = digsight(&[
+        "sim",
+        "prototype",
+        "--layout",
+        "b",
+        "--distance",
+        "10",
+        "--frames",
+        "3",
+        "--seed",
+        "7",
+        "--out",
+        frames.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    for camera in ["bench", "stick"] {
+        for n in 0..3 {
+            let image = frames.join(camera).join(format!("{n:06}.png"));
+            assert!(image.is_file(), "{} missing", image.display());
+        }
+    }
+    let scene: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(frames.join("scene.json")).unwrap()).unwrap();
+    assert_eq!(scene["stick"]["body"], "dipper");
+    assert_eq!(scene["cameras"].as_array().unwrap().len(), 2);
+    // The renders carry the paper's corner noise (shared/scenes/prototype.md), not clean edges.
+    let sigma_u = scene["corner_error_vs_truth"]["apriltag"]["rms_px"]
+        .as_f64()
+        .unwrap();
+    assert!((0.1..=0.3).contains(&sigma_u), "σ_u {sigma_u} px");
+    let truth = json_lines(&std::fs::read_to_string(frames.join("truth.jsonl")).unwrap());
+    assert_eq!(truth.len(), 3);
+    // The jitter moves the marker from frame to frame, within its bounds.
+    let heights: Vec<f64> = truth
+        .iter()
+        .map(|t| t["centre"][2].as_f64().unwrap())
+        .collect();
+    assert!(
+        heights.iter().all(|z| (z - 1.0).abs() <= 0.2),
+        "{heights:?}"
+    );
+    assert!(heights[0] != heights[1] && heights[1] != heights[2]);
+    assert_eq!(truth[0]["corners"]["bench"].as_array().unwrap().len(), 4);
+
+    let config = prototype_b_config();
+    let out = digsight(&[
+        "estimate",
+        "--config",
+        config.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let lines = json_lines(&stdout(&out));
+    assert_eq!(lines.len(), 3);
+    for (line, t) in lines.iter().zip(&truth) {
+        assert_eq!(line["status"], "ok", "{line}");
+        let body = line["bodies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|b| b["name"] == "dipper")
+            .expect("the stick body is reported");
+        let p = Vector3::from_fn(|i, _| body["position"][i].as_f64().unwrap());
+        let truth_centre = Vector3::from_fn(|i, _| t["centre"][i].as_f64().unwrap());
+        let c = Matrix3::from_fn(|r, k| body["covariance"][r][k].as_f64().unwrap());
+        let e = p - truth_centre;
+        for i in 0..3 {
+            let sigma = c[(i, i)].sqrt();
+            assert!(
+                e[i].abs() < 3.0 * sigma,
+                "frame {}: axis {i} error {:.4} m, 1σ {sigma:.4} m",
+                t["frame"],
+                e[i]
+            );
+        }
+    }
+
+    let out = digsight(&[
+        "sim",
+        "bench",
+        "--config",
+        config.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+        "--repeat",
+        "2",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let timing: serde_json::Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+    assert_eq!(timing["frames"], 3);
+    assert_eq!(timing["not_ok"], 0);
+    let passes = timing["seconds_per_frame"].as_array().unwrap();
+    assert_eq!(passes.len(), 2);
+    assert!(
+        passes
+            .iter()
+            .flat_map(|p| p.as_array().unwrap())
+            .all(|s| s.as_f64().unwrap() > 0.0)
+    );
+}
+
+#[test]
+fn refuses_a_bad_layout_a_full_folder_and_nonsense_distances() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("out");
+    let path = out_dir.to_str().unwrap();
+    let out = digsight(&[
+        "sim",
+        "prototype",
+        "--layout",
+        "c",
+        "--frames",
+        "1",
+        "--out",
+        path,
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("--layout \"c\""), "{}", stderr(&out));
+    let out = digsight(&[
+        "sim",
+        "prototype",
+        "--distance",
+        "0.2",
+        "--frames",
+        "1",
+        "--out",
+        path,
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("--distance"), "{}", stderr(&out));
+    std::fs::create_dir_all(&out_dir).unwrap();
+    std::fs::write(out_dir.join("keep.txt"), "mine").unwrap();
+    let out = digsight(&["sim", "prototype", "--frames", "1", "--out", path]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("not empty"), "{}", stderr(&out));
+    assert_eq!(
+        std::fs::read_to_string(out_dir.join("keep.txt")).unwrap(),
+        "mine"
+    );
+    let out = digsight(&[
+        "sim",
+        "bench",
+        "--config",
+        prototype_b_config().to_str().unwrap(),
+        "--frames",
+        path,
+        "--repeat",
+        "0",
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("--repeat 0"), "{}", stderr(&out));
+}
