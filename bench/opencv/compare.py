@@ -31,6 +31,7 @@ import concurrent.futures
 import json
 import os
 import platform
+import re
 import shlex
 import statistics
 import subprocess
@@ -267,6 +268,27 @@ def depth_stats(errors: list[float]) -> dict:
     }
 
 
+def digsight_accuracy(estimate_output: str, stick_body: str, truth: dict) -> dict:
+    """Depth errors of the stick marker from `digsight estimate`'s lines, and digsight's own σ."""
+    err, var, var_img, lost = [], [], [], 0
+    for line in map(json.loads, estimate_output.splitlines()):
+        body = next((b for b in line["bodies"] if b["name"] == stick_body), None)
+        if line["status"] != "ok" or body is None:
+            lost += 1
+            continue
+        err.append(body["position"][2] - truth[line["frame"]]["centre"][2])
+        zz = body["covariance"][2][2]
+        cal = (body.get("calibration_covariance") or [[0.0] * 3] * 3)[2][2]
+        var.append(zz)
+        var_img.append(zz - cal)
+    return {
+        "stats": depth_stats(err),
+        "lost": lost,
+        "predicted": float(np.sqrt(np.mean(var))) if var else float("nan"),
+        "predicted_img": float(np.sqrt(np.mean(var_img))) if var_img else float("nan"),
+    }
+
+
 def machine() -> str:
     model = "unknown CPU"
     try:
@@ -345,6 +367,13 @@ def main() -> None:
         help="1: both pipelines pinned to one CPU; all: every CPU, a thread per camera for both",
     )
     ap.add_argument("--no-apriltag", action="store_true", help="skip OpenCV's (slow) CORNER_REFINE_APRILTAG")
+    ap.add_argument(
+        "--noise-threshold",
+        type=int,
+        default=40,
+        help="also run digsight with [detector] min_white_black_diff = N, as the site file's comment "
+        "advises (≈ 5σ of the camera's flat-area noise: the renders' read noise is 8 grey levels); 0: skip",
+    )
     ap.add_argument("--digsight", type=Path, default=REPO / "target/release/digsight")
     ap.add_argument("--json", type=Path, help="also write every figure here")
     args = ap.parse_args()
@@ -373,23 +402,23 @@ def main() -> None:
         variants = [v for v in variants if v[2] != "per-tag"]
     refinements = sorted({v[1] for v in variants}, key=["subpix", "apriltag"].index)
 
-    # --- digsight accuracy (and its own prediction of it), from the real `digsight estimate`
-    est_cmd = [digsight, "estimate", "--config", config, "--frames", str(folder)]
-    commands.append(shlex.join(est_cmd))
-    d_err, d_var, d_var_img, d_lost = [], [], [], 0
-    for line in map(json.loads, run(est_cmd).stdout.splitlines()):
-        body = next((b for b in line["bodies"] if b["name"] == stick_body), None)
-        if line["status"] != "ok" or body is None:
-            d_lost += 1
-            continue
-        d_err.append(body["position"][2] - truth[line["frame"]]["centre"][2])
-        zz = body["covariance"][2][2]
-        cal = (body.get("calibration_covariance") or [[0.0] * 3] * 3)[2][2]
-        d_var.append(zz)
-        d_var_img.append(zz - cal)
-    d_stats = depth_stats(d_err)
-    predicted = float(np.sqrt(np.mean(d_var))) if d_var else float("nan")
-    predicted_img = float(np.sqrt(np.mean(d_var_img))) if d_var_img else float("nan")
+    # --- digsight accuracy (and its own prediction of it), from the real `digsight estimate`,
+    # with the site file as it is and, if asked, with the detector's noise threshold set for
+    # these renders' noise (the only setting changed; written beside the frames).
+    configs = {"digsight": config}
+    if args.noise_threshold:
+        text = Path(config).read_text()
+        tuned, n = re.subn(r"(?m)^min_white_black_diff\s*=\s*\d+", f"min_white_black_diff = {args.noise_threshold}", text)
+        if n != 1:
+            sys.exit(f"{config}: expected one `min_white_black_diff = N` line to vary")
+        variant = folder / f"{Path(config).stem}-min-white-black-diff-{args.noise_threshold}.toml"
+        variant.write_text(tuned)
+        configs[f"digsight, min_white_black_diff {args.noise_threshold}"] = str(variant)
+    digsight_runs = {}
+    for name, cfg in configs.items():
+        est_cmd = [digsight, "estimate", "--config", cfg, "--frames", str(folder)]
+        commands.append(shlex.join(est_cmd))
+        digsight_runs[name] = digsight_accuracy(run(est_cmd).stdout, stick_body, truth) | {"estimate": est_cmd}
 
     # OpenCV's own worker threads: none; where two cores are used, a thread per camera instead,
     # as digsight does (detectMarkers and solvePnP release the GIL).
@@ -402,23 +431,26 @@ def main() -> None:
     pipes = {r: OpenCvPipeline(scene, r) for r in refinements}
     timing: dict = {}
     detections = {}
-    bench_cmd = [digsight, "sim", "bench", "--config", config, "--frames", str(folder), "--repeat", "1"]
-    commands.append(shlex.join(bench_cmd))
+    for cfg in configs.values():
+        commands.append(shlex.join([digsight, "sim", "bench", "--config", cfg, "--frames", str(folder), "--repeat", "1"]))
     for mode, cpus in modes:
         os.sched_setaffinity(0, cpus)
         pool = concurrent.futures.ThreadPoolExecutor(max_workers=len(cameras)) if len(cpus) > 1 else None
-        t = timing[mode] = {k: {"compute": [], "e2e": []} for k in ["digsight", *refinements]}
+        t = timing[mode] = {k: {"compute": [], "e2e": []} for k in [*configs, *refinements]}
         # Passes interleaved, so that whatever else the machine does falls on both alike.
         for p in range(args.repeat):
-            out = json.loads(run(bench_cmd, cpus).stdout)
-            t["digsight"]["compute"].append(out["seconds_per_frame"][0])
+            for name, cfg in configs.items():
+                cmd = [digsight, "sim", "bench", "--config", cfg, "--frames", str(folder), "--repeat", "1"]
+                out = json.loads(run(cmd, cpus).stdout)
+                t[name]["compute"].append(out["seconds_per_frame"][0])
             for r in refinements:
                 s, detections[r] = time_opencv(pipes[r], frames, images, pool, end_to_end=False)
                 t[r]["compute"].append(s)
         # End to end: one pass each (decoding dominates less than detection; see README).
-        start = time.perf_counter()
-        run(est_cmd, cpus)
-        t["digsight"]["e2e"].append(time.perf_counter() - start)
+        for name, result in digsight_runs.items():
+            start = time.perf_counter()
+            run(result["estimate"], cpus)
+            t[name]["e2e"].append(time.perf_counter() - start)
         for r in refinements:
             start = time.perf_counter()
             time_opencv(pipes[r], frames, images, pool, end_to_end=True)
@@ -462,18 +494,23 @@ def main() -> None:
             s += f" {c:.1f} | {e:.1f} |"
         return s
 
-    out.append(row("digsight", f"{render['apriltag']['rms_px']:.3f} → {render['refined']['rms_px']:.3f} refined",
-                   d_stats, d_lost, "digsight"))
+    corners = f"{render['apriltag']['rms_px']:.3f} → {render['refined']['rms_px']:.3f} refined"
+    for name, result in digsight_runs.items():
+        out.append(row(name, corners, result["stats"], result["lost"], name))
     for label, (stats, sigma_u, lost, r) in accuracy.items():
         out.append(row(f"OpenCV {label}", f"{sigma_u:.3f}", stats, lost, r))
     out.append("")
-    out.append("| vs OpenCV | speed ratio digsight / OpenCV (compute; " + "; ".join(m for m, _ in modes)
+    out.append("| digsight run | vs OpenCV | speed ratio digsight / OpenCV (compute; " + "; ".join(m for m, _ in modes)
                + ") | depth RMS ratio OpenCV / digsight | p95 ratio |")
-    out.append("|---|---|---|---|")
-    for label, (stats, _, _, r) in accuracy.items():
-        speed = "; ".join(f"{fps(timing[m]['digsight'])[0] / fps(timing[m][r])[0]:.2f}×" for m, _ in modes)
-        out.append(f"| {label} | {speed} | {stats['rms'] / d_stats['rms']:.2f}× | {stats['p95'] / d_stats['p95']:.2f}× |")
+    out.append("|---|---|---|---|---|")
+    for name, result in digsight_runs.items():
+        d = result["stats"]
+        for label, (stats, _, _, r) in accuracy.items():
+            speed = "; ".join(f"{fps(timing[m][name])[0] / fps(timing[m][r])[0]:.2f}×" for m, _ in modes)
+            out.append(f"| {name} | {label} | {speed} | {stats['rms'] / d['rms']:.2f}× | {stats['p95'] / d['p95']:.2f}× |")
     out.append("")
+    shipped = digsight_runs["digsight"]
+    d_stats, predicted, predicted_img = shipped["stats"], shipped["predicted"], shipped["predicted_img"]
     out.append(
         f"digsight's own 1σ of the depth (its covariance; refined corners carry their measured covariance, "
         f"σ_u = 0.2 px of the site file only for unrefined ones): {predicted * 100:.2f} cm (RMS over the frames), "
@@ -490,8 +527,9 @@ def main() -> None:
         results = {
             "machine": machine(),
             "folder": str(folder),
-            "digsight": {**d_stats, "sigma_pred": predicted, "sigma_pred_images": predicted_img, "lost": d_lost,
-                         "corner_error": render},
+            "digsight": {name: {**r["stats"], "sigma_pred": r["predicted"], "sigma_pred_images": r["predicted_img"],
+                                "lost": r["lost"], "config": configs[name]} for name, r in digsight_runs.items()},
+            "corner_error": render,
             "opencv": {k: {**v[0], "sigma_u": v[1], "lost": v[2], "refine": v[3]} for k, v in accuracy.items()},
             "timing": timing,
         }
