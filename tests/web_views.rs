@@ -177,6 +177,11 @@ fn screenshots() -> PathBuf {
 
 /// Runs `node tests/web/SCRIPT BASE SHOTS`, prints what it said, and fails unless it passed.
 fn browser_test(script: &str, server: &Server) {
+    browser_test_with(script, server, &[]);
+}
+
+/// [`browser_test`] with environment variables for the script.
+fn browser_test_with(script: &str, server: &Server, env: &[(&str, &str)]) {
     assert!(
         repo("tests/web/node_modules/playwright-core").is_dir(),
         "tests/web/node_modules is missing: run .ci/install-deps (npm ci in tests/web)"
@@ -190,6 +195,7 @@ fn browser_test(script: &str, server: &Server) {
         .arg(repo(&format!("tests/web/{script}")))
         .arg(format!("http://{}", server.addr))
         .arg(screenshots())
+        .envs(env.iter().copied())
         .output()
         .expect("node runs");
     println!(
@@ -225,4 +231,31 @@ fn when_fixes_stop_no_guidance_follows_and_the_review_scrubs_the_recording() {
     browser_test("stale.mjs", &server);
     // The folder has played out: the session holds its Fixes, now reviewed.
     browser_test("review.mjs", &server);
+}
+
+#[test]
+fn a_browser_logs_in_with_the_viewer_token_and_its_stream_runs_on_the_cookie() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let site = site(dir.path());
+    let source = format!("frames:{}", rendered().frames.display());
+    let mut args: Vec<String> = [
+        "--config",
+        site.to_str().unwrap(),
+        "--source",
+        &source,
+        "--rate",
+        "10",
+        "--loop",
+    ]
+    .map(String::from)
+    .to_vec();
+    args.extend(token_args(dir.path()));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let server = start(&args);
+    browser_test_with(
+        "login.mjs",
+        &server,
+        &[("DIGSIGHT_TEST_VIEWER_TOKEN", VIEWER_TOKEN)],
+    );
 }
