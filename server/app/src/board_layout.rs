@@ -54,11 +54,16 @@ pub struct BoardLayout {
 impl BoardLayout {
     /// Reads, parses and checks a board layout file; every error names the file and the field.
     pub fn load(path: &Path) -> anyhow::Result<BoardLayout> {
-        let file = path.display();
         let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read board layout {file}"))?;
+            .with_context(|| format!("cannot read board layout {}", path.display()))?;
+        BoardLayout::parse(path, &text)
+    }
+
+    /// [`BoardLayout::load`] of a file's text; `path` names it in errors.
+    pub fn parse(path: &Path, text: &str) -> anyhow::Result<BoardLayout> {
+        let file = path.display();
         let raw: RawLayout =
-            toml::from_str(&text).with_context(|| format!("{file}: not a valid board layout"))?;
+            toml::from_str(text).with_context(|| format!("{file}: not a valid board layout"))?;
         let fail = |field: &str, msg: String| anyhow::anyhow!("{file}: field `{field}`: {msg}");
 
         let family: TagFamily = raw

@@ -72,10 +72,19 @@ pub use stick::{Potentiometer, StickFile, Teeth, Tooth};
 pub fn load_intrinsics(path: &Path, camera: Option<&str>) -> anyhow::Result<IntrinsicsFile> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read the intrinsics file {}", path.display()))?;
+    parse_intrinsics(path, &text, camera)
+}
+
+/// [`load_intrinsics`] of a file's text; `path` names it in errors.
+pub fn parse_intrinsics(
+    path: &Path,
+    text: &str,
+    camera: Option<&str>,
+) -> anyhow::Result<IntrinsicsFile> {
     if !text.trim_start().starts_with('{') {
-        return yaml::import_yaml(path, &text, camera);
+        return yaml::import_yaml(path, text, camera);
     }
-    let file = IntrinsicsFile::load(path)?;
+    let file = IntrinsicsFile::parse(path, text)?;
     match camera {
         Some(wanted) if wanted != file.camera => Err(anyhow::anyhow!(
             "{}: camera: the file is camera {:?}'s, expected {wanted:?}",

@@ -163,6 +163,21 @@ impl Estimator {
 
     /// The network's frame from every camera's refined detections (None: no image).
     fn frame_of(&self, seen: &[CameraDetections]) -> anyhow::Result<(Frame, Vec<String>)> {
+        // A recorded frame of another site (found by fuzzing the replay: it indexed past the
+        // cameras).
+        if seen.len() != self.layout.cameras.len() {
+            anyhow::bail!(
+                "{} cameras' detections, but the site has {} cameras ({})",
+                seen.len(),
+                self.layout.cameras.len(),
+                self.layout
+                    .cameras
+                    .iter()
+                    .map(|(name, _)| name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         let mut observations = Frame::new();
         let mut unrefined = Vec::new();
         for (i, found) in seen.iter().enumerate() {

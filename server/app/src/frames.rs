@@ -112,6 +112,11 @@ pub fn read_sensors(dir: &Path) -> anyhow::Result<BTreeMap<u64, f64>> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BTreeMap::new()),
         Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
     };
+    parse_sensors(&path, &text)
+}
+
+/// [`read_sensors`] of a `sensors.jsonl` text; `path` names it in errors.
+pub fn parse_sensors(path: &Path, text: &str) -> anyhow::Result<BTreeMap<u64, f64>> {
     let mut strokes = BTreeMap::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {

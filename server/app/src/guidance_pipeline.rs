@@ -295,7 +295,15 @@ fn relative(site: &SiteConfig, file: &Path) -> std::path::PathBuf {
 
 /// The bucket model from a stick calibration file: its teeth and its potentiometer polynomial.
 fn bucket_model(path: &Path, reading_margin: f64) -> anyhow::Result<BucketModel> {
-    let stick = StickFile::load(path)?;
+    bucket_model_of(path, &StickFile::load(path)?, reading_margin)
+}
+
+/// [`bucket_model`] of a stick calibration file already read from `path`.
+pub(crate) fn bucket_model_of(
+    path: &Path,
+    stick: &StickFile,
+    reading_margin: f64,
+) -> anyhow::Result<BucketModel> {
     let pot = stick.potentiometer.as_ref().ok_or_else(|| {
         anyhow!(
             "{}: potentiometer: the file has no bucket-angle map (calibrate with potentiometer \

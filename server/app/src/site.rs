@@ -535,7 +535,13 @@ impl SiteConfig {
     pub fn load(path: &Path) -> anyhow::Result<SiteConfig> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read site configuration {}", path.display()))?;
-        let mut config: SiteConfig = toml::from_str(&text)
+        SiteConfig::parse(path, &text)
+    }
+
+    /// Parses and checks a site file's text as if read from `path`: errors name `path`, and
+    /// the calibration files it names are read relative to `path`'s folder.
+    pub fn parse(path: &Path, text: &str) -> anyhow::Result<SiteConfig> {
+        let mut config: SiteConfig = toml::from_str(text)
             .with_context(|| format!("{}: not a valid site configuration", path.display()))?;
         config.path = path.to_owned();
         config.validate()?;

@@ -68,11 +68,16 @@ pub struct Survey {
 
 impl Survey {
     pub fn load(path: &Path) -> anyhow::Result<Survey> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read survey {}", path.display()))?;
+        Survey::parse(path, &text)
+    }
+
+    /// [`Survey::load`] of a file's text; `path` names it in errors.
+    pub fn parse(path: &Path, text: &str) -> anyhow::Result<Survey> {
         let file = path.display();
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("cannot read survey {file}"))?;
         let raw: RawSurvey =
-            toml::from_str(&text).with_context(|| format!("{file}: not a valid survey file"))?;
+            toml::from_str(text).with_context(|| format!("{file}: not a valid survey file"))?;
         let fail = |field: String, why: &str| anyhow::anyhow!("{file}: {field}: {why}");
         if raw.positions.is_empty() {
             return Err(fail(

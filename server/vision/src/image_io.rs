@@ -37,7 +37,8 @@ pub fn load_gray(path: &Path) -> Result<GrayImage, ImageLoadError> {
     decode_gray(path, &bytes)
 }
 
-fn decode_gray(path: &Path, bytes: &[u8]) -> Result<GrayImage, ImageLoadError> {
+/// [`load_gray`] of a file's bytes; `path` names it in errors.
+pub fn decode_gray(path: &Path, bytes: &[u8]) -> Result<GrayImage, ImageLoadError> {
     let format = image::guess_format(bytes).map_err(|_| ImageLoadError::UnsupportedFormat {
         path: path.to_owned(),
         detail: None,
@@ -76,7 +77,11 @@ fn decode_jpeg_luma(path: &Path, bytes: &[u8]) -> Result<GrayImage, ImageLoadErr
             detail,
         )),
     };
-    let pixels = decoder.decode().map_err(|e| damaged(e.to_string()))?;
+    // zune-jpeg 0.5 can panic on a damaged file (a slice index out of range in its baseline
+    // MCU decoding, found by fuzzing): a damaged frame must be an error, not a crash.
+    let pixels = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| decoder.decode()))
+        .map_err(|_| damaged("the JPEG decoder failed on its data".into()))?
+        .map_err(|e| damaged(e.to_string()))?;
     let (w, h) = decoder
         .dimensions()
         .ok_or_else(|| damaged("no image size after decoding".into()))?;

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::common::{
     FORMAT_VERSION, FieldError, FieldResult, RawParams, RawPose, check_non_negative,
-    check_rfc3339_utc, covariance_from_rows, read_json, refuse, rows_of, write_json,
+    check_rfc3339_utc, covariance_from_rows, parse_json, read_json, refuse, rows_of, write_json,
 };
 use super::intrinsics::{IntrinsicsCovariance, check_camera_name};
 
@@ -90,6 +90,12 @@ struct RawClusterFile {
 impl ClusterFile {
     pub fn load(path: &Path) -> anyhow::Result<ClusterFile> {
         let raw: RawClusterFile = read_json(path, KIND)?;
+        from_raw(&raw).map_err(|e| e.in_file(path))
+    }
+
+    /// [`ClusterFile::load`] of a file's text; `path` names it in errors.
+    pub fn parse(path: &Path, text: &str) -> anyhow::Result<ClusterFile> {
+        let raw: RawClusterFile = parse_json(path, text, KIND)?;
         from_raw(&raw).map_err(|e| e.in_file(path))
     }
 

@@ -62,14 +62,19 @@ impl fmt::Display for FieldError {
 /// Reads a JSON calibration file of the given kind: the header is checked first so that a file
 /// of another kind or version is named as such instead of as a pile of unknown fields.
 pub fn read_json<T: DeserializeOwned>(path: &Path, kind: &str) -> anyhow::Result<T> {
-    let file = path.display();
     let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the {kind} file {file}"))?;
+        .with_context(|| format!("cannot read the {kind} file {}", path.display()))?;
+    parse_json(path, &text, kind)
+}
+
+/// [`read_json`] of a file's text; `path` names it in errors.
+pub fn parse_json<T: DeserializeOwned>(path: &Path, text: &str, kind: &str) -> anyhow::Result<T> {
+    let file = path.display();
     let value: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("{file}: not valid JSON"))?;
+        serde_json::from_str(text).with_context(|| format!("{file}: not valid JSON"))?;
     check_header(&value, kind).map_err(|e| e.in_file(path))?;
     // Parsed again from the text, not from `value`, so that serde's errors keep line numbers.
-    serde_json::from_str(&text).with_context(|| format!("{file}: not a valid {kind} file"))
+    serde_json::from_str(text).with_context(|| format!("{file}: not a valid {kind} file"))
 }
 
 /// `kind` and `format_version` of a parsed file.

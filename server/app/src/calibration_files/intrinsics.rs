@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::common::{
     FORMAT_VERSION, FieldError, FieldResult, RawParams, check_non_negative, check_rfc3339_utc,
-    covariance_from_rows, read_json, refuse, rows_of, write_json,
+    covariance_from_rows, parse_json, read_json, refuse, rows_of, write_json,
 };
 
 pub const KIND: &str = "intrinsics";
@@ -174,7 +174,17 @@ impl IntrinsicsFile {
     /// Reads and checks a digsight intrinsics JSON; every error names the file and the field.
     pub fn load(path: &Path) -> anyhow::Result<IntrinsicsFile> {
         let raw: RawIntrinsicsFile = read_json(path, KIND)?;
-        let mut file = from_raw(&raw).map_err(|e| e.in_file(path))?;
+        IntrinsicsFile::checked(path, &raw)
+    }
+
+    /// [`IntrinsicsFile::load`] of a file's text; `path` names it in errors.
+    pub fn parse(path: &Path, text: &str) -> anyhow::Result<IntrinsicsFile> {
+        let raw: RawIntrinsicsFile = parse_json(path, text, KIND)?;
+        IntrinsicsFile::checked(path, &raw)
+    }
+
+    fn checked(path: &Path, raw: &RawIntrinsicsFile) -> anyhow::Result<IntrinsicsFile> {
+        let mut file = from_raw(raw).map_err(|e| e.in_file(path))?;
         file.path = Some(path.to_owned());
         Ok(file)
     }

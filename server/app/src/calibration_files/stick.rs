@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use super::common::{
     FORMAT_VERSION, FieldError, FieldResult, RawPose, check_finite, check_non_negative,
-    check_rfc3339_utc, covariance_from_rows, fixed_vector, read_json, refuse, rows_of, write_json,
+    check_rfc3339_utc, covariance_from_rows, fixed_vector, parse_json, read_json, refuse, rows_of,
+    write_json,
 };
 
 pub const KIND: &str = "stick";
@@ -101,6 +102,12 @@ struct RawStickFile {
 impl StickFile {
     pub fn load(path: &Path) -> anyhow::Result<StickFile> {
         let raw: RawStickFile = read_json(path, KIND)?;
+        from_raw(&raw).map_err(|e| e.in_file(path))
+    }
+
+    /// [`StickFile::load`] of a file's text; `path` names it in errors.
+    pub fn parse(path: &Path, text: &str) -> anyhow::Result<StickFile> {
+        let raw: RawStickFile = parse_json(path, text, KIND)?;
         from_raw(&raw).map_err(|e| e.in_file(path))
     }
 

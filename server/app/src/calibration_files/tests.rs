@@ -809,6 +809,26 @@ fn calibration_unknown_yaml_is_refused_clearly() {
 }
 
 #[test]
+fn calibration_deeply_nested_or_aliased_yaml_is_refused_clearly() {
+    // Found by fuzzing: 12,000 nested sequences overflowed the stack in yaml-rust2's loader
+    // (a 2 MiB thread's: the test threads'), aborting the process.
+    let path = Path::new("calib/deep.yaml");
+    let deep = format!("{}x\n", "- ".repeat(12_000));
+    let e = err_text(parse_intrinsics(path, &deep, None));
+    assert_mentions(
+        &e,
+        &[
+            "deep.yaml",
+            "not valid YAML",
+            "nested deeper than 64 levels",
+        ],
+    );
+    let aliased = "a: &a [1, 2]\nb: [*a, *a]\n";
+    let e = err_text(parse_intrinsics(path, aliased, None));
+    assert_mentions(&e, &["deep.yaml", "line 2", "alias"]);
+}
+
+#[test]
 fn calibration_timestamps_are_rfc3339_utc() {
     assert_eq!(rfc3339_from_unix(0), "1970-01-01T00:00:00Z");
     assert_eq!(rfc3339_from_unix(1_765_636_200), "2025-12-13T14:30:00Z");

@@ -14,6 +14,7 @@ use std::time::UNIX_EPOCH;
 
 use anyhow::Context;
 use digsight_vision::CameraModel;
+use yaml_rust2::parser::{Event, Parser};
 use yaml_rust2::{Yaml, YamlLoader};
 
 use super::common::{FieldError, FieldResult, digsight_version, now_rfc3339, rfc3339_from_unix};
@@ -28,7 +29,7 @@ pub fn import_yaml(
     camera: Option<&str>,
 ) -> anyhow::Result<IntrinsicsFile> {
     let file = path.display();
-    let docs = YamlLoader::load_from_str(&without_opencv_directive(text))
+    let docs = load_yaml(&without_opencv_directive(text))
         .with_context(|| format!("{file}: not valid YAML"))?;
     let root = docs
         .first()
@@ -75,6 +76,43 @@ pub fn import_yaml(
         source: imported.source,
         path: Some(path.to_owned()),
     })
+}
+
+/// Deeper than any calibration file nests (Kalibr's are 3 levels), shallow enough for any
+/// thread's stack: yaml-rust2's loader recurses once per level, and 10,000 nested `- ` overflow
+/// a 2 MiB stack (found by fuzzing).
+const MAX_DEPTH: usize = 64;
+
+/// The documents of a YAML text, as `YamlLoader::load_from_str` gives them, once a first pass
+/// over its events found no nesting beyond [`MAX_DEPTH`] and no aliases: none of the tools
+/// writes them, and each alias is a deep copy of its anchor, so a few kilobytes of nested
+/// aliases would grow to gigabytes.
+fn load_yaml(text: &str) -> anyhow::Result<Vec<Yaml>> {
+    let mut parser = Parser::new_from_str(text);
+    let mut depth = 0usize;
+    loop {
+        let (event, mark) = parser.next_token()?;
+        match event {
+            Event::SequenceStart(..) | Event::MappingStart(..) => {
+                depth += 1;
+                if depth > MAX_DEPTH {
+                    anyhow::bail!(
+                        "line {}: nested deeper than {MAX_DEPTH} levels, expected a calibration's \
+                         few",
+                        mark.line()
+                    );
+                }
+            }
+            Event::SequenceEnd | Event::MappingEnd => depth = depth.saturating_sub(1),
+            Event::Alias(_) => anyhow::bail!(
+                "line {}: an alias (*name): calibration files are read without YAML aliases",
+                mark.line()
+            ),
+            Event::StreamEnd => break,
+            _ => {}
+        }
+    }
+    Ok(YamlLoader::load_from_str(text)?)
 }
 
 /// What a YAML file says about one camera.

@@ -102,7 +102,13 @@ pub fn replay(session_dir: &Path) -> anyhow::Result<ReplayReport> {
                 record.reading,
                 record.time,
             )
-            .with_context(|| format!("replaying frame {}", record.frame))?;
+            .with_context(|| {
+                format!(
+                    "{}: frame {}: replaying",
+                    inputs_path.display(),
+                    record.frame
+                )
+            })?;
         let Some(fix) = result.fix else { continue };
         report.fixes += 1;
         let replayed = comparable(serde_json::to_value(&fix)?);

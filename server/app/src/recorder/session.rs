@@ -138,9 +138,32 @@ impl SessionMeta {
         let path = dir.join(SESSION_FILE);
         let text = std::fs::read_to_string(&path)
             .with_context(|| format!("cannot read {}", path.display()))?;
-        serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a session file", path.display()))
+        SessionMeta::parse(&path, &text)
     }
+
+    /// [`SessionMeta::read`] of a `session.json` text; `path` names it in errors.
+    pub fn parse(path: &Path, text: &str) -> anyhow::Result<SessionMeta> {
+        let meta: SessionMeta = serde_json::from_str(text)
+            .with_context(|| format!("{}: not a session file", path.display()))?;
+        // These names are joined to the session's folders: a session copied from elsewhere
+        // must not point a replay or a review at a file outside it.
+        let names = std::iter::once(("site_file", &meta.site_file))
+            .chain(meta.image_dirs.iter().map(|d| ("image_dirs", d)));
+        for (field, name) in names {
+            if !is_plain_name(name) {
+                anyhow::bail!(
+                    "{}: {field} {name:?}: expected a name inside the session's folder (no '/', '\\' or '..')",
+                    path.display()
+                );
+            }
+        }
+        Ok(meta)
+    }
+}
+
+/// A single file or folder name: not empty, not `.` or `..`, no separator, no NUL.
+fn is_plain_name(name: &str) -> bool {
+    !name.is_empty() && name != "." && name != ".." && !name.contains(['/', '\\', '\0'])
 }
 
 /// The keys of a site file that name other files: (table path, key, is a list).
@@ -274,6 +297,23 @@ impl Copier<'_> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_session_file_cannot_point_outside_its_session() {
+        for bad in ["../../etc/passwd", "/etc/passwd", "..", "a\\b", ""] {
+            let text = format!(
+                r#"{{"id": "x", "start_time": 0, "end_time": null, "digsight_version": "0",
+                "source": "sim", "site_file": {bad:?}, "cameras": [], "image_dirs": [],
+                "counts": {{"frames": 0, "fixes": 0, "images": 0, "events": 0}}, "closed": true, "settings": null, "config_files": []}}"#
+            );
+            let err = super::SessionMeta::parse(std::path::Path::new("s/session.json"), &text);
+            let err = format!("{:#}", err.expect_err(bad));
+            assert!(
+                err.contains("s/session.json") && err.contains("site_file"),
+                "{err}"
+            );
+        }
+    }
+
     use super::*;
 
     #[test]

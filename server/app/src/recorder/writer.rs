@@ -233,8 +233,8 @@ impl ReadIssues {
 }
 
 /// Reads a JSON-lines file line by line, tolerating a torn end. A missing file is empty.
-pub struct JsonlReader<T> {
-    lines: Option<BufReader<File>>,
+pub struct JsonlReader<T, R = BufReader<File>> {
+    lines: Option<R>,
     number: usize,
     pub issues: ReadIssues,
     _record: std::marker::PhantomData<T>,
@@ -247,12 +247,25 @@ impl<T: DeserializeOwned> JsonlReader<T> {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
             Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
         };
-        Ok(JsonlReader {
+        Ok(JsonlReader::with_lines(lines))
+    }
+}
+
+impl<T: DeserializeOwned, R: BufRead> JsonlReader<T, R> {
+    /// Reads the lines of any buffered reader as [`JsonlReader::open`] reads a file's (a
+    /// file's bytes in memory, for tests and fuzzing).
+    #[allow(dead_code)] // The binary reads files; fuzz/targets.rs reads bytes.
+    pub fn from_reader(reader: R) -> Self {
+        JsonlReader::with_lines(Some(reader))
+    }
+
+    fn with_lines(lines: Option<R>) -> Self {
+        JsonlReader {
             lines,
             number: 0,
             issues: ReadIssues::default(),
             _record: std::marker::PhantomData,
-        })
+        }
     }
 
     /// The next whole line (without its newline) and its record, or the parse error.
@@ -327,7 +340,7 @@ impl<T: DeserializeOwned> JsonlReader<T> {
     }
 }
 
-impl<T: DeserializeOwned> Iterator for JsonlReader<T> {
+impl<T: DeserializeOwned, R: BufRead> Iterator for JsonlReader<T, R> {
     type Item = T;
 
     fn next(&mut self) -> Option<T> {

@@ -12,6 +12,7 @@
 
 use std::f64::consts::TAU;
 
+use super::MAX_SAMPLES_PER_SPAN;
 use nalgebra::{Point2, Vector2};
 
 /// How far (m) a point may project beyond either end of the chain and still get a station:
@@ -278,11 +279,15 @@ impl Alignment {
         Some(so)
     }
 
-    /// Points every ≤ `step` m (and at every element boundary): (station, point).
+    /// Points every ≤ `step` m (and at every element boundary): (station, point); an element
+    /// longer than [`super::MAX_SAMPLES_PER_SPAN`] steps is sampled that many times, more coarsely.
     pub fn sample(&self, step: f64) -> Vec<(f64, Point2<f64>)> {
         let mut out = Vec::new();
         for (i, e) in self.elements.iter().enumerate() {
-            let n = (e.length() / step).ceil().max(1.0) as usize;
+            let n = (e.length() / step)
+                .ceil()
+                .max(1.0)
+                .min(MAX_SAMPLES_PER_SPAN as f64) as usize;
             for k in 0..n {
                 let s = e.length() * k as f64 / n as f64;
                 out.push((self.starts[i] + s, e.point_at(s).0));

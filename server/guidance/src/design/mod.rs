@@ -166,6 +166,11 @@ pub struct Design {
 /// Views sample the centreline at most this far apart (m).
 const SAMPLE_STEP_M: f64 = 1.0;
 
+/// At most this many samples between two PVIs or along one alignment element: at 1 m steps,
+/// 100 km. A station range beyond (a typo, a bad export: 1e26 m) would otherwise be sampled
+/// for ever (found by fuzzing).
+pub const MAX_SAMPLES_PER_SPAN: usize = 100_000;
+
 impl Design {
     pub fn load(path: &Path) -> Result<Design, DesignError> {
         Design::load_with(path, &LoadOptions::default())
@@ -175,6 +180,16 @@ impl Design {
         let file = path.display().to_string();
         let text = read_text(path)?;
         Design::from_text(&file, &text, options)
+    }
+
+    /// A design from a file's bytes as [`Design::load_with`] reads them: UTF-8, or else
+    /// ISO-8859-1 (Inframodel's encoding); `file` names it in errors.
+    pub fn from_bytes(
+        file: &str,
+        bytes: &[u8],
+        options: &LoadOptions,
+    ) -> Result<Design, DesignError> {
+        Design::from_text(file, &decode_text(bytes), options)
     }
 
     /// A design from its text, by content: JSON (`{`) is a trench, otherwise LandXML.
@@ -346,12 +361,16 @@ fn read_text(path: &Path) -> Result<String, DesignError> {
         file: file.clone(),
         source,
     })?;
-    // Inframodel files are ISO-8859-1: every byte is its own code point, so a file that is not
-    // UTF-8 is read as Latin-1 (names with "ä" stay readable, numbers are ASCII either way).
-    Ok(match String::from_utf8(bytes) {
-        Ok(s) => s,
-        Err(e) => e.into_bytes().iter().map(|&b| b as char).collect(),
-    })
+    Ok(decode_text(&bytes))
+}
+
+/// Inframodel files are ISO-8859-1: every byte is its own code point, so a file that is not
+/// UTF-8 is read as Latin-1 (names with "ä" stay readable, numbers are ASCII either way).
+fn decode_text(bytes: &[u8]) -> String {
+    match std::str::from_utf8(bytes) {
+        Ok(s) => s.to_owned(),
+        Err(_) => bytes.iter().map(|&b| b as char).collect(),
+    }
 }
 
 /// The named alignment, or the first that has a `Profile/ProfAlign`.

@@ -10,6 +10,8 @@
 //!
 //! Grades are ratios (rise over run, 0.01 = 1 %).
 
+use super::MAX_SAMPLES_PER_SPAN;
+
 /// A point of vertical intersection; `curve_length` 0 = a sharp grade break.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pvi {
@@ -124,11 +126,15 @@ impl Profile {
         })
     }
 
-    /// (station, elevation) every ≤ `step` m and at every PVI.
+    /// (station, elevation) every ≤ `step` m and at every PVI; a span between PVIs longer than
+    /// [`super::MAX_SAMPLES_PER_SPAN`] steps is sampled that many times, more coarsely.
     pub fn sample(&self, step: f64) -> Vec<(f64, f64)> {
         let mut out = Vec::new();
         for w in self.pvis.windows(2) {
-            let n = ((w[1].station - w[0].station) / step).ceil().max(1.0) as usize;
+            let n = ((w[1].station - w[0].station) / step)
+                .ceil()
+                .max(1.0)
+                .min(MAX_SAMPLES_PER_SPAN as f64) as usize;
             for k in 0..n {
                 let s = w[0].station + (w[1].station - w[0].station) * k as f64 / n as f64;
                 out.extend(self.elevation(s).map(|z| (s, z)));
@@ -167,6 +173,19 @@ mod tests {
         assert!(p.grade(50.0).unwrap().abs() < 1e-12);
         assert!((p.elevation(80.0).unwrap() - 10.4).abs() < 1e-12);
         assert!(p.elevation(100.1).is_none());
+    }
+
+    #[test]
+    fn an_absurd_station_range_is_sampled_in_bounded_time() {
+        // Found by fuzzing: a trench profile ending at station 1e26 hung the design view.
+        let p = Profile::new(vec![pvi(0.0, -1.0, 0.0), pvi(1e26, -1.17, 0.0)]).unwrap();
+        let samples = p.sample(1.0);
+        assert!(
+            samples.len() <= MAX_SAMPLES_PER_SPAN + 1,
+            "{}",
+            samples.len()
+        );
+        assert_eq!(samples.last().map(|s| s.0), Some(1e26));
     }
 
     #[test]

@@ -149,8 +149,14 @@ impl Grid {
         // About one face per cell on average: the area over the face count sets the cell size.
         let area = ((hi.x - lo.x) * (hi.y - lo.y)).max(1e-6);
         let cell = (area / faces.len() as f64).sqrt().max(1e-3);
-        let nx = (((hi.x - lo.x) / cell).floor() as usize + 1).min(4096);
-        let ny = (((hi.y - lo.y) / cell).floor() as usize + 1).min(4096);
+        // Saturating: a span of 1e300 m is usize::MAX cells, and + 1 must not wrap it to an
+        // empty grid (found by fuzzing).
+        let nx = (((hi.x - lo.x) / cell).floor() as usize)
+            .saturating_add(1)
+            .min(4096);
+        let ny = (((hi.y - lo.y) / cell).floor() as usize)
+            .saturating_add(1)
+            .min(4096);
         let mut grid = Grid {
             origin: lo,
             cell,
@@ -199,6 +205,18 @@ impl Grid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_surface_spanning_1e300_metres_has_a_grid() {
+        // Found by fuzzing: the cell count overflowed to an empty grid and the index panicked.
+        let pts = vec![
+            Point3::new(0.0, 0.0, 1.0),
+            Point3::new(1e300, 0.0, 1.0),
+            Point3::new(0.0, 10.0, 1.0),
+        ];
+        let s = TinSurface::new("wide", pts, vec![[0, 1, 2]]).unwrap();
+        assert_eq!(s.elevation(1.0, 1.0), Some(1.0));
+    }
 
     #[test]
     fn barycentric_on_a_plane() {
