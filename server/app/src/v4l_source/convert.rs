@@ -79,15 +79,22 @@ pub fn to_luma(layout: &Layout, data: &[u8]) -> Result<GrayImage, ConvertError> 
             Ok(image_of(layout, out))
         }
         PixelFormat::Mjpg => {
-            let decoded = image::load_from_memory_with_format(data, image::ImageFormat::Jpeg)
-                .map_err(|e| ConvertError::Jpeg(e.to_string()))?;
+            // The JPEG's own luma plane, as frame files are read (no RGB round trip), and
+            // through the decode that turns a decoder panic on damaged data — which a USB
+            // camera short of bandwidth sends — into an error, not a dead camera thread.
+            if !data.starts_with(&[0xFF, 0xD8]) {
+                return Err(ConvertError::Jpeg("not a JPEG (no SOI marker)".into()));
+            }
+            let decoded =
+                digsight_vision::image_io::decode_gray(std::path::Path::new("MJPG frame"), data)
+                    .map_err(|e| ConvertError::Jpeg(e.to_string()))?;
             if decoded.width() != layout.width || decoded.height() != layout.height {
                 return Err(ConvertError::JpegSize {
                     width: decoded.width(),
                     height: decoded.height(),
                 });
             }
-            Ok(decoded.into_luma8())
+            Ok(decoded)
         }
     }
 }
@@ -176,6 +183,18 @@ mod tests {
         assert!(matches!(garbage, Err(ConvertError::Jpeg(_))));
         let empty = to_luma(&layout(PixelFormat::Mjpg, 4, 4, 0), &[]);
         assert!(empty.is_err());
+    }
+
+    #[test]
+    fn v4l_a_damaged_mjpg_frame_is_an_error_not_a_panic() {
+        // The frame that makes zune-jpeg 0.5 panic (found by fuzzing the frame decoder).
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../fuzz/corpus/image/regression-zune-jpeg-mcu-panic.jpg"
+        );
+        let damaged = std::fs::read(path).unwrap();
+        let got = to_luma(&layout(PixelFormat::Mjpg, 64, 48, 0), &damaged);
+        assert!(matches!(got, Err(ConvertError::Jpeg(_))), "{got:?}");
     }
 
     #[test]
