@@ -414,6 +414,14 @@ def main() -> None:
         variant = folder / f"{Path(config).stem}-min-white-black-diff-{args.noise_threshold}.toml"
         variant.write_text(tuned)
         configs[f"digsight, min_white_black_diff {args.noise_threshold}"] = str(variant)
+        # The speed end of digsight's own trade: AprilTag 3's corners as they come, without the
+        # edge refinement (half the time per frame at this threshold).
+        fast, n = re.subn(r"(?ms)^(\[refine\][^\[]*?^enabled\s*=\s*)true", r"\1false", tuned)
+        if n != 1:
+            sys.exit(f"{config}: expected one `[refine]` table with `enabled = true` to vary")
+        variant = folder / f"{Path(config).stem}-min-white-black-diff-{args.noise_threshold}-unrefined.toml"
+        variant.write_text(fast)
+        configs[f"digsight, min_white_black_diff {args.noise_threshold}, no edge refinement"] = str(variant)
     digsight_runs = {}
     for name, cfg in configs.items():
         est_cmd = [digsight, "estimate", "--config", cfg, "--frames", str(folder)]
@@ -496,7 +504,9 @@ def main() -> None:
 
     corners = f"{render['apriltag']['rms_px']:.3f} → {render['refined']['rms_px']:.3f} refined"
     for name, result in digsight_runs.items():
-        out.append(row(name, corners, result["stats"], result["lost"], name))
+        unrefined = name.endswith("no edge refinement")
+        shown = f"{render['apriltag']['rms_px']:.3f} (AprilTag 3)" if unrefined else corners
+        out.append(row(name, shown, result["stats"], result["lost"], name))
     for label, (stats, sigma_u, lost, r) in accuracy.items():
         out.append(row(f"OpenCV {label}", f"{sigma_u:.3f}", stats, lost, r))
     out.append("")
