@@ -323,6 +323,8 @@ fn a_server_reachable_from_other_machines_needs_a_viewer_token_and_good_tokens()
     let err = serve_fails(&["--operator-token-file", same, "--viewer-token-file", same]);
     assert!(err.contains("the same"), "{err}");
     assert!(!err.contains("the-same-token"), "{err}");
+    let err = serve_fails(&["--max-stream-clients", "0"]);
+    assert!(err.contains("--max-stream-clients"), "{err}");
 }
 
 #[test]

@@ -148,6 +148,11 @@ fn site(dir: &Path) -> PathBuf {
 
 /// The server on the frame folder at 10 Hz: looped, or the doubled folder played once.
 fn serve(dir: &Path, looped: bool) -> Server {
+    serve_with(dir, looped, &[])
+}
+
+/// [`serve`] with more arguments (tokens, say).
+fn serve_with(dir: &Path, looped: bool, more: &[String]) -> Server {
     let site = site(dir);
     let r = rendered();
     let folder = if looped { &r.frames } else { &r.twice };
@@ -163,6 +168,7 @@ fn serve(dir: &Path, looped: bool) -> Server {
     if looped {
         args.push("--loop");
     }
+    args.extend(more.iter().map(String::as_str));
     start(&args)
 }
 
@@ -237,22 +243,7 @@ fn when_fixes_stop_no_guidance_follows_and_the_review_scrubs_the_recording() {
 fn a_browser_logs_in_with_the_viewer_token_and_its_stream_runs_on_the_cookie() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
-    let site = site(dir.path());
-    let source = format!("frames:{}", rendered().frames.display());
-    let mut args: Vec<String> = [
-        "--config",
-        site.to_str().unwrap(),
-        "--source",
-        &source,
-        "--rate",
-        "10",
-        "--loop",
-    ]
-    .map(String::from)
-    .to_vec();
-    args.extend(token_args(dir.path()));
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let server = start(&args);
+    let server = serve_with(dir.path(), true, &token_args(dir.path()));
     browser_test_with(
         "login.mjs",
         &server,

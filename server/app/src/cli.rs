@@ -179,9 +179,9 @@ pub struct ServeArgs {
     /// The private key (PEM) of --tls-cert.
     #[arg(long, requires = "tls_cert")]
     pub tls_key: Option<PathBuf>,
-    /// At most this many WebSocket clients (live stream and replays together).
-    #[arg(long, default_value_t = 64)]
-    pub max_stream_clients: usize,
+    /// At most this many WebSocket clients (live stream and replays together), 1 to 4096.
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub max_stream_clients: u32,
 }
 
 #[derive(Debug, Args)]

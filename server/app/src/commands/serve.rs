@@ -122,7 +122,9 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         started: Instant::now(),
         sessions,
         stream_clients: Arc::default(),
-        stream_slots: Arc::new(tokio::sync::Semaphore::new(args.max_stream_clients)),
+        stream_slots: Arc::new(tokio::sync::Semaphore::new(
+            args.max_stream_clients as usize,
+        )),
     };
     let listening = server::Listening {
         bind: args.bind,
