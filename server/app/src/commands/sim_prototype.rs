@@ -32,6 +32,7 @@ use crate::estimation::Estimator;
 use crate::frames::{FrameFolder, load_frame};
 use crate::sim::motion::{MachineState, Phase};
 use crate::sim::scene::{Mount, SimScene};
+use crate::sim::source::body_world_pose;
 use crate::site::{SiteConfig, WORLD};
 use crate::studies::rng::SplitMix64;
 
@@ -355,18 +356,6 @@ fn compare(
             error.add(&d.corners, &t.corners);
         }
     }
-}
-
-/// A body's world pose: its configured pose (in the world), else its planned pose.
-fn body_world_pose(site: &SiteConfig, name: &str) -> Option<Isometry3<f64>> {
-    if name == WORLD {
-        return Some(Isometry3::identity());
-    }
-    let i = site.bodies.iter().position(|b| b.name == name)?;
-    if let Some(p) = site.resolved.bodies.get(i).copied().flatten() {
-        return (site.bodies[i].parent == WORLD).then_some(p.pose);
-    }
-    site.bodies[i].planned.as_ref()?.isometry().ok()
 }
 
 /// The camera (not on the stick) whose optical axis points nearest to `target`.

@@ -265,7 +265,7 @@ impl SiteParts {
 }
 
 /// A body's world pose: its configured pose (in the world), else its planned pose.
-fn body_world_pose(site: &SiteConfig, name: &str) -> Option<Isometry3<f64>> {
+pub(crate) fn body_world_pose(site: &SiteConfig, name: &str) -> Option<Isometry3<f64>> {
     if name == WORLD {
         return Some(Isometry3::identity());
     }
