@@ -292,3 +292,13 @@ pub fn render_sim(site: &Path, frames: u64, rate: &str, out: &Path) {
         String::from_utf8_lossy(&rendered.stderr)
     );
 }
+
+/// A process's resident anonymous memory (heap and stacks, not mapped files), MB.
+pub fn rss_anon_mb(pid: u32) -> f64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("RssAnon:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}

@@ -181,8 +181,14 @@ fn open_stream(settings: &VisualiserSettings) -> anyhow::Result<rerun::Recording
         sinks.push(Box::new(GrpcSink::new(uri)));
     }
     if let Some(path) = &settings.rrd {
-        let sink =
-            FileSink::new(path).with_context(|| format!("cannot write {}", path.display()))?;
+        // No footer: its index of every chunk is built in memory for the whole session and
+        // written only at the end — hundreds of MB over a shift, then a spike at the stop.
+        // The file is still a whole .rrd, read start to end (`rerun rrd optimize` can index it).
+        let options = rerun::sink::FileSinkOptions {
+            write_footer: false,
+        };
+        let sink = FileSink::with_options(path, options)
+            .with_context(|| format!("cannot write {}", path.display()))?;
         sinks.push(Box::new(sink));
     }
     if sinks.is_empty() {
