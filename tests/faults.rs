@@ -159,6 +159,7 @@ fn play(frames: &Path, count: usize) -> Played {
     ]);
     let mut messages = Vec::new();
     let mut ended = false;
+    let mut final_status = serde_json::Value::Null;
     stream(
         server.addr,
         "/api/stream",
@@ -169,6 +170,7 @@ fn play(frames: &Path, count: usize) -> Played {
             if has(m, "stale") {
                 let (_, status) = get(server.addr, "/api/status");
                 ended = status.contains("\"state\":\"ended\"");
+                final_status = serde_json::from_str(&status).unwrap_or_default();
             }
             ended
         },
@@ -185,9 +187,19 @@ fn play(frames: &Path, count: usize) -> Played {
             .count()
     };
     let estimated = lines("inputs.jsonl");
+    // Under load the estimator skips a frame rather than fall behind (counted as dropped):
+    // every frame the folder held is either recorded or counted so.
+    let dropped = final_status["pipeline"]["frames_dropped"]
+        .as_u64()
+        .unwrap_or(0) as usize;
+    assert_eq!(
+        estimated + dropped,
+        count,
+        "{estimated} of {count} frames recorded and {dropped} dropped: {final_status}"
+    );
     assert!(
-        estimated + 2 >= count,
-        "{estimated} of {count} frames recorded (the estimator may skip a frame under load)"
+        estimated * 2 >= count,
+        "{estimated} of {count} frames recorded: the estimator kept up with fewer than half"
     );
     assert_eq!(
         lines("fixes.jsonl"),

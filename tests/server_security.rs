@@ -30,8 +30,27 @@ fn bearer(token: &str) -> String {
     format!("Authorization: Bearer {token}\r\n")
 }
 
-fn cookie(token: &str) -> String {
-    format!("Cookie: other=1; digsight_token={token}\r\n")
+/// A cookie header line holding `token` itself (what no login sets: it must open nothing).
+fn raw_cookie(token: &str) -> String {
+    format!("Cookie: other=1; digsight_login={token}\r\n")
+}
+
+/// Logs in with `token`: the `digsight_login=ID` pair the browser then sends.
+fn login_pair(addr: SocketAddr, token: &str) -> String {
+    let json = format!(r#"{{"token": "{token}"}}"#);
+    let (code, head, body) = exchange(addr, "POST", "/api/login", Some(&json), "");
+    assert_eq!(code, 200, "{body}");
+    let id = head
+        .lines()
+        .find_map(|l| l.strip_prefix("set-cookie: digsight_login="))
+        .and_then(|v| v.split(';').next())
+        .expect("a login cookie");
+    assert!(!id.contains(token), "the cookie never holds the token");
+    format!("digsight_login={id}")
+}
+
+fn cookie_line(pair: &str) -> String {
+    format!("Cookie: other=1; {pair}\r\n")
 }
 
 /// Opens a WebSocket with extra headers: Ok(first text message) or Err(HTTP status).
@@ -82,11 +101,13 @@ fn reads_need_a_viewer_token_and_operator_actions_the_operator_token_in_a_header
         head.to_lowercase().contains("www-authenticate: bearer"),
         "{head}"
     );
+    let viewer_login = login_pair(addr, VIEWER_TOKEN);
+    let operator_login = login_pair(addr, OPERATOR_TOKEN);
     for headers in [
         &viewer,
         &operator,
-        &cookie(VIEWER_TOKEN),
-        &cookie(OPERATOR_TOKEN),
+        &cookie_line(&viewer_login),
+        &cookie_line(&operator_login),
     ] {
         let (code, body) = request_with(addr, "GET", "/api/status", None, headers);
         assert_eq!(code, 200, "{body}");
@@ -119,7 +140,7 @@ fn reads_need_a_viewer_token_and_operator_actions_the_operator_token_in_a_header
     assert_eq!(ws_first_message(addr, "/api/stream", None), Err(401));
     for header in [
         ("Authorization", format!("Bearer {VIEWER_TOKEN}")),
-        ("Cookie", format!("digsight_token={VIEWER_TOKEN}")),
+        ("Cookie", viewer_login.clone()),
     ] {
         let first = ws_first_message(addr, "/api/stream", Some(header)).unwrap();
         assert!(first.contains("\"status\""), "{first}");
@@ -131,7 +152,11 @@ fn reads_need_a_viewer_token_and_operator_actions_the_operator_token_in_a_header
     for (headers, why) in [
         ("", "no token"),
         (viewer.as_str(), "the viewer token"),
-        (&cookie(OPERATOR_TOKEN), "the operator token as a cookie"),
+        (&cookie_line(&operator_login), "the operator's login cookie"),
+        (
+            &raw_cookie(OPERATOR_TOKEN),
+            "the operator token itself as a cookie",
+        ),
     ] {
         let (code, body) = request_with(addr, "POST", "/api/design/active", switch, headers);
         assert!(code == 401 || code == 403, "{why}: {code} {body}");
@@ -222,7 +247,7 @@ fn tokens_are_never_logged_or_recorded() {
     let wrong = "wrong-token-5f0e1d2c3b4a5968";
     for token in [VIEWER_TOKEN, OPERATOR_TOKEN, wrong] {
         request_with(addr, "GET", "/api/status", None, &bearer(token));
-        request_with(addr, "GET", "/", None, &cookie(token));
+        request_with(addr, "GET", "/", None, &raw_cookie(token));
         request(addr, "GET", &format!("/api/login?token={token}"), None);
         request(
             addr,

@@ -250,3 +250,11 @@ fn a_browser_logs_in_with_the_viewer_token_and_its_stream_runs_on_the_cookie() {
         &[("DIGSIGHT_TEST_VIEWER_TOKEN", VIEWER_TOKEN)],
     );
 }
+
+#[test]
+fn a_foreign_page_cannot_rebind_to_the_server_nor_open_its_stream() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let server = serve(dir.path(), true);
+    browser_test("foreign.mjs", &server);
+}

@@ -19,7 +19,7 @@ export function args() {
   return { base: base.replace(/\/$/, ''), shots };
 }
 
-export async function launch() {
+export async function launch(extraArgs = []) {
   const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'digsight-chromium-'));
   const context = await chromium.launchPersistentContext(userDataDir, {
     executablePath: CHROMIUM,
@@ -28,6 +28,7 @@ export async function launch() {
       '--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
       '--disable-background-networking', '--disable-component-update', '--disable-sync',
       '--autoplay-policy=no-user-gesture-required',
+      ...extraArgs,
     ],
     viewport: { width: 1280, height: 800 },
     hasTouch: true,
@@ -109,8 +110,8 @@ export async function getJson(base, p) {
 }
 
 /** Runs `main`, always closing the browser; exits with the checks' verdict. */
-export async function run(main) {
-  const browser = await launch();
+export async function run(main, extraArgs = []) {
+  const browser = await launch(extraArgs);
   let code = 1;
   try {
     await main(browser);

@@ -2,8 +2,9 @@
 // operator token: a view opened without a token goes to the login page; a wrong token is refused
 // there with the reason; the viewer token logs in, the browser goes back to the view it asked
 // for, and that view's WebSocket stream runs on the cookie alone (a WebSocket cannot carry a
-// header); the cookie is invisible to scripts; the supervisor view opens on the same cookie.
-// The token comes in DIGSIGHT_TEST_VIEWER_TOKEN.
+// header); the cookie holds a login id, never the token, and is invisible to scripts; a login
+// goes back only to a view of this server, whatever `next` a link carries. The token comes in
+// DIGSIGHT_TEST_VIEWER_TOKEN.
 
 import { args, check, run, shot, sleep } from './lib.mjs';
 
@@ -34,9 +35,10 @@ run(async (browser) => {
   await Promise.all([page.waitForURL(`${base}/supervisor/`, { timeout: 10000 }), page.click('button[type="submit"]')]);
   check(true, 'the viewer token logs in and the browser goes back to the supervisor view');
   const cookies = await browser.context.cookies(base);
-  const c = cookies.find((x) => x.name === 'digsight_token');
+  const c = cookies.find((x) => x.name === 'digsight_login');
   check(c && c.httpOnly && c.sameSite === 'Strict', 'the cookie is HttpOnly and SameSite=Strict', JSON.stringify(c && { httpOnly: c.httpOnly, sameSite: c.sameSite }));
-  check(!(await page.evaluate(() => document.cookie)).includes('digsight_token'), 'scripts on the page cannot read it');
+  check(c && /^[0-9a-f]{64}$/.test(c.value) && !cookies.some((x) => x.value.includes(token)), 'the cookie holds a random login id, never the token (other ports of the host receive it too)');
+  check(!(await page.evaluate(() => document.cookie)).includes('digsight_login'), 'scripts on the page cannot read it');
 
   // The operator view: its stream (WebSocket) runs on the cookie.
   await page.goto(`${base}/`);
@@ -44,6 +46,17 @@ run(async (browser) => {
   const value = await page.textContent('[data-part="value"]');
   check(/\d/.test(value), 'the operator view shows guidance from a stream opened on the cookie', `${value} cm`);
   await shot(page, shots, 'login-then-operator-1280x800');
+
+  // A link's `next` that browsers would turn into another site (they drop tabs and newlines):
+  // the form and the QR link both stay on this server.
+  for (const next of ['/%09/evil.example/', '/%0a/evil.example/', '//evil.example/', 'https://evil.example/', '/%5Cevil.example']) {
+    await page.goto(`${base}/login/?next=${next}`);
+    await page.fill('#token', token);
+    await Promise.all([page.waitForURL((u) => u.pathname === '/', { timeout: 10000 }), page.click('button[type="submit"]')]);
+    check(new URL(page.url()).origin === base, `the login form with next=${next} stays on this server`, page.url());
+    await page.goto(`${base}/api/login?token=${encodeURIComponent(token)}&next=${next}`);
+    check(new URL(page.url()).origin === base && new URL(page.url()).pathname === '/', `the login link with next=${next} lands on the operator view`, page.url());
+  }
 
   // Logging out: the next view asks for the token again.
   await page.evaluate(() => fetch('/api/logout', { method: 'POST' }));

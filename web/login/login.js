@@ -1,12 +1,20 @@
-// The login form: POST the token to /api/login (which sets an HttpOnly cookie), then go on to
-// `next` — a path of this server only, as the server checks too.
+// The login form: POST the token to /api/login (which sets an HttpOnly cookie holding a login
+// id, never the token), then go on to `next` — a view of this server only, as the server checks
+// too.
 
 const form = document.getElementById('login');
 const error = document.getElementById('login-error');
 
+// The views a login may go back to. A prefix check is not enough: browsers drop tabs and
+// newlines from a URL, so `/\t/evil.example/` would become `//evil.example/`, another site.
+const VIEWS = ['/', '/supervisor/', '/review/'];
+
 function nextPath() {
   const next = new URLSearchParams(location.search).get('next') || '/';
-  return next.startsWith('/') && !next.startsWith('//') && !next.includes('\\') ? next : '/';
+  const [path, ...rest] = next.split('?');
+  const query = rest.join('?');
+  const plain = /^[A-Za-z0-9\-_.~=&%+]*$/.test(query);
+  return VIEWS.includes(path) && plain ? next : '/';
 }
 
 form.addEventListener('submit', async (e) => {

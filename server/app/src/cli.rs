@@ -182,6 +182,11 @@ pub struct ServeArgs {
     /// At most this many WebSocket clients (live stream and replays together), 1 to 4096.
     #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u32).range(1..=4096))]
     pub max_stream_clients: u32,
+    /// A host name the server answers to besides its IP addresses and `localhost` (e.g. the
+    /// name on its TLS certificate); repeatable. Requests for any other name are refused, which
+    /// stops DNS rebinding.
+    #[arg(long = "server-name", value_name = "NAME")]
+    pub server_names: Vec<String>,
 }
 
 #[derive(Debug, Args)]

@@ -125,6 +125,8 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         stream_slots: Arc::new(tokio::sync::Semaphore::new(
             args.max_stream_clients as usize,
         )),
+        operator_slots: Arc::new(tokio::sync::Semaphore::new(server::OPERATOR_STREAM_SLOTS)),
+        connections: Arc::default(),
     };
     let listening = server::Listening {
         bind: args.bind,
@@ -175,11 +177,11 @@ fn access(args: &ServeArgs) -> anyhow::Result<server::Access> {
             "digsight: no operator token: operator actions (design switch, session delete) are refused"
         );
     }
-    Ok(server::Access {
+    Ok(server::Access::new(
         operator,
         viewer,
-        secure_cookies: false,
-    })
+        server::ServerNames::new(&args.server_names),
+    ))
 }
 
 fn token(file: Option<&Path>, variable: &str) -> anyhow::Result<Option<server::Token>> {

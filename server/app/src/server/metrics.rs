@@ -3,13 +3,14 @@
 
 use std::fmt::Write;
 
-use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
 
-use super::AppState;
+use super::{Access, AppState};
 
-pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
+pub async fn metrics(state: AppState, access: Arc<Access>) -> impl IntoResponse {
     let s = state.published.status.lock().expect("status lock").clone();
     let age = s
         .last_fix_time
@@ -92,15 +93,31 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
         "digsight_stream_clients",
         "gauge",
         "WebSocket clients of /api/stream connected now.",
-        clients.connected.load(std::sync::atomic::Ordering::Relaxed) as f64,
+        clients.connected.load(Relaxed) as f64,
     );
     metric(
         "digsight_stream_clients_dropped_total",
         "counter",
-        "Stream clients dropped for not taking a message within 2 s.",
-        clients
-            .dropped_slow
-            .load(std::sync::atomic::Ordering::Relaxed) as f64,
+        "Stream clients dropped for not taking a message within 2 s, or for holding their ack window.",
+        clients.dropped_slow.load(Relaxed) as f64,
+    );
+    metric(
+        "digsight_http_connections",
+        "gauge",
+        "HTTP connections open now (WebSockets included).",
+        state.connections.open.load(Relaxed) as f64,
+    );
+    metric(
+        "digsight_http_write_stalls_total",
+        "counter",
+        "Connections ended because the client took nothing for 20 s.",
+        state.connections.write_stalled.load(Relaxed) as f64,
+    );
+    metric(
+        "digsight_auth_failures_total",
+        "counter",
+        "Wrong tokens or logins offered (header, cookie or login).",
+        access.strikes.total.load(Relaxed) as f64,
     );
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out)
 }

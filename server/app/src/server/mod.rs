@@ -30,7 +30,7 @@ use tower_http::services::ServeDir;
 use tower_http::set_header::SetResponseHeaderLayer;
 
 use crate::pipeline::Published;
-pub use access::{Access, Token};
+pub use access::{Access, ServerNames, Token};
 
 /// What every handler can read.
 #[derive(Clone)]
@@ -48,7 +48,16 @@ pub struct AppState {
     pub stream_clients: Arc<stream::ClientCounts>,
     /// One permit per open WebSocket (live stream or replay): past the cap, a new one gets 503.
     pub stream_slots: Arc<tokio::sync::Semaphore>,
+    /// Live-stream permits only the operator's token can take, so that viewers — however many,
+    /// however they behave — never lock the operator's tablet out of guidance.
+    pub operator_slots: Arc<tokio::sync::Semaphore>,
+    /// The HTTP connections, for `/metrics`.
+    pub connections: Arc<listen::Connections>,
 }
+
+/// Live-stream places kept for the operator's token beyond `--max-stream-clients`: the cab's
+/// tablet and a spare or two.
+pub const OPERATOR_STREAM_SLOTS: usize = 4;
 
 /// How the server is reached and who may use it.
 pub struct Listening {
@@ -67,6 +76,10 @@ const REQUEST_DEADLINE: Duration = Duration::from_secs(10);
 
 pub fn router(state: AppState, web: PathBuf, access: Access) -> Router {
     let access = Arc::new(access);
+    let metrics = {
+        let access = Arc::clone(&access);
+        move |State(state): State<AppState>| metrics::metrics(state, Arc::clone(&access))
+    };
     let login = Router::new()
         .route("/api/login", get(access::login_link).post(access::login))
         .route("/api/logout", axum::routing::post(access::logout))
@@ -90,13 +103,14 @@ pub fn router(state: AppState, web: PathBuf, access: Access) -> Router {
         .route("/api/sessions/{id}/replay", get(sessions::replay))
         .route("/api/sessions/{id}/fixes", get(sessions::fixes))
         .route("/api/sessions/{id}/events", get(sessions::events))
-        .route("/metrics", get(metrics::metrics))
+        .route("/metrics", get(metrics))
         .layer(SetResponseHeaderLayer::overriding(
             header::CACHE_CONTROL,
             HeaderValue::from_static("no-store"),
         ));
     let static_files = Router::new()
         .fallback_service(ServeDir::new(web).append_index_html_on_directories(true))
+        .layer(axum::middleware::from_fn(plain_static_path))
         .layer(SetResponseHeaderLayer::if_not_present(
             header::CACHE_CONTROL,
             HeaderValue::from_static("public, max-age=300"),
@@ -135,7 +149,7 @@ pub async fn serve(state: AppState, listening: Listening) -> anyhow::Result<()> 
     let tls = tls
         .map(|(cert, key)| listen::tls_acceptor(&cert, &key))
         .transpose()?;
-    access.secure_cookies = tls.is_some();
+    access.tls = tls.is_some();
     let listener = tokio::net::TcpListener::bind(bind)
         .await
         .with_context(|| format!("cannot listen on {bind}"))?;
@@ -146,8 +160,9 @@ pub async fn serve(state: AppState, listening: Listening) -> anyhow::Result<()> 
         stop_signal().await;
         let _ = stopping.send(true);
     });
+    let connections = Arc::clone(&state.connections);
     let app = router(state, web, access);
-    listen::serve(listener, tls, app, stopped, SHUTDOWN_GRACE).await
+    listen::serve(listener, tls, app, connections, stopped, SHUTDOWN_GRACE).await
 }
 
 /// How long open connections get to finish once the server is told to stop.
@@ -167,6 +182,22 @@ async fn stop_signal() {
         _ = tokio::signal::ctrl_c() => {}
         () = terminate => {}
     }
+}
+
+/// Longest path segment a file name can have (Linux's NAME_MAX): a longer one is no file of
+/// `web/`, and asking the file system would fail with an error the client sees as a 500.
+const MAX_SEGMENT: usize = 255;
+
+/// 404 for a static path no file can have, before the file system is asked.
+async fn plain_static_path(
+    request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    let path = request.uri().path();
+    if path.split('/').any(|segment| segment.len() > MAX_SEGMENT) {
+        return axum::http::StatusCode::NOT_FOUND.into_response();
+    }
+    next.run(request).await
 }
 
 async fn health(State(state): State<AppState>) -> impl IntoResponse {

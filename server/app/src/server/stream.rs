@@ -13,13 +13,19 @@
 //! With `?ack=N` a client has flow control: it acknowledges each message it has taken with
 //! `{"ack": sequence}`, and at most N messages are ever unacknowledged. A client that reads
 //! slowly then gets the newest Fix each time it is ready — it skips Fixes rather than falling
-//! behind through buffers (which, on the client's side, no server can see filling).
+//! behind through buffers (which, on the client's side, no server can see filling). A client
+//! that holds its window full without acknowledging for [`ACK_TIMEOUT`] is dropped: it is
+//! taking a place while taking nothing.
+//!
+//! What a viewer can make the server do is bounded: `max_hz` within [`MIN_HZ`]–[`MAX_HZ`],
+//! messages from the client of at most [`MAX_CLIENT_MESSAGE`] bytes, and the operator's token
+//! has places of its own ([`super::OPERATOR_STREAM_SLOTS`]) that no viewer can take.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
-use axum::extract::{Query, State};
+use axum::extract::{Extension, Query, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use digsight_guidance::fix::{Fix, Reason, ReasonCode};
@@ -27,6 +33,7 @@ use serde::Deserialize;
 use tokio::sync::OwnedSemaphorePermit;
 
 use super::AppState;
+use super::access::Caller;
 use crate::pipeline::now_s;
 
 /// How often staleness is checked.
@@ -36,6 +43,16 @@ const STALE_REPEAT: Duration = Duration::from_millis(200);
 /// A client that has not taken a message for this long is dropped: it is not reading, and its
 /// connection would only hold the newest Fix (the stream never queues more) until TCP gives up.
 const SEND_TIMEOUT: Duration = Duration::from_secs(2);
+/// A client whose ack window has been full this long is dropped (the views ack at once, and
+/// their own watchdog reconnects after 3 s of silence).
+const ACK_TIMEOUT: Duration = Duration::from_secs(5);
+/// The thinnest stream a client may ask for: a message at least every 5 s keeps a slow client
+/// honest (and `1/max_hz` a sane duration).
+const MIN_HZ: f64 = 0.2;
+const MAX_HZ: f64 = 1000.0;
+/// The protocol's messages (`{"ping": T}`, `{"ack": N}`) are under 100 bytes: anything near
+/// this is no client of ours, and is cut off before it is buffered or parsed.
+pub const MAX_CLIENT_MESSAGE: usize = 4096;
 
 /// The stream's clients, for `/metrics`.
 #[derive(Debug, Default)]
@@ -71,6 +88,16 @@ pub struct StreamQuery {
 /// The most unacknowledged messages a client may ask for.
 const MAX_WINDOW: u64 = 16;
 
+/// A WebSocket slot for the operator's token (its own places first), or any viewer's.
+fn slot_for(state: &AppState, caller: Caller) -> Result<OwnedSemaphorePermit, Response> {
+    if caller.operator
+        && let Ok(permit) = state.operator_slots.clone().try_acquire_owned()
+    {
+        return Ok(permit);
+    }
+    slot(state)
+}
+
 /// A WebSocket slot, or the 503 that says the server has as many as it takes.
 pub fn slot(state: &AppState) -> Result<OwnedSemaphorePermit, Response> {
     state.stream_slots.clone().try_acquire_owned().map_err(|_| {
@@ -83,28 +110,46 @@ pub fn slot(state: &AppState) -> Result<OwnedSemaphorePermit, Response> {
     })
 }
 
+fn bad_request(message: String) -> Response {
+    (
+        StatusCode::BAD_REQUEST,
+        axum::Json(serde_json::json!({ "error": message })),
+    )
+        .into_response()
+}
+
 pub async fn stream(
     ws: WebSocketUpgrade,
     Query(query): Query<StreamQuery>,
     State(state): State<AppState>,
+    Extension(caller): Extension<Caller>,
 ) -> Response {
     if query.ack.is_some_and(|w| !(1..=MAX_WINDOW).contains(&w)) {
-        let message = format!("ack: expected a window of 1 to {MAX_WINDOW} messages");
-        return (
-            StatusCode::BAD_REQUEST,
-            axum::Json(serde_json::json!({ "error": message })),
-        )
-            .into_response();
+        return bad_request(format!(
+            "ack: expected a window of 1 to {MAX_WINDOW} messages"
+        ));
     }
-    let slot = match slot(&state) {
+    if query
+        .max_hz
+        .is_some_and(|hz| !(MIN_HZ..=MAX_HZ).contains(&hz))
+    {
+        return bad_request(format!(
+            "max_hz: expected {MIN_HZ} to {MAX_HZ} Fixes per second"
+        ));
+    }
+    let slot = match slot_for(&state, caller) {
         Ok(s) => s,
         Err(r) => return r,
     };
-    let min_interval = query
-        .max_hz
-        .filter(|hz| hz.is_finite() && *hz > 0.0)
-        .map(|hz| Duration::from_secs_f64(1.0 / hz));
-    ws.on_upgrade(move |socket| run(socket, state, min_interval, query.ack, slot))
+    let min_interval = query.max_hz.map(|hz| Duration::from_secs_f64(1.0 / hz));
+    capped(ws).on_upgrade(move |socket| run(socket, state, min_interval, query.ack, slot))
+}
+
+/// The upgrade with the client's messages and frames cut at [`MAX_CLIENT_MESSAGE`] (axum's
+/// default is 64 MiB, which a few viewers could use to fill the server's memory).
+pub fn capped(ws: WebSocketUpgrade) -> WebSocketUpgrade {
+    ws.max_message_size(MAX_CLIENT_MESSAGE)
+        .max_frame_size(MAX_CLIENT_MESSAGE)
 }
 
 async fn run(
@@ -126,6 +171,7 @@ async fn run(
         sequence: 0,
         acked: 0,
         held: false,
+        full_since: None,
         last_fix_sent: None,
         last_stale_sent: None,
     };
@@ -144,7 +190,10 @@ async fn run(
             }
             _ = tick.tick() => {
                 let latest = fixes.borrow().clone();
-                client.stale_notice(latest.as_deref()).await
+                match client.holding() {
+                    Ok(()) => client.stale_notice(latest.as_deref()).await,
+                    Err(()) => Err(()),
+                }
             }
             message = client.socket.recv() => match message {
                 None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
@@ -193,6 +242,8 @@ struct Client<'a> {
     acked: u64,
     /// A Fix came while the window was full: the newest goes out with the next ack.
     held: bool,
+    /// Since when the window has been full.
+    full_since: Option<Instant>,
     last_fix_sent: Option<Instant>,
     last_stale_sent: Option<Instant>,
 }
@@ -204,6 +255,20 @@ impl Client<'_> {
     fn window_full(&self) -> bool {
         self.window
             .is_some_and(|w| self.sequence.saturating_sub(self.acked) >= w)
+    }
+
+    /// Err (the client is then dropped) once its window has been full for [`ACK_TIMEOUT`].
+    fn holding(&mut self) -> Sent {
+        if !self.window_full() {
+            self.full_since = None;
+            return Ok(());
+        }
+        let since = *self.full_since.get_or_insert_with(Instant::now);
+        if since.elapsed() < ACK_TIMEOUT {
+            return Ok(());
+        }
+        self.counts.dropped_slow.fetch_add(1, Ordering::Relaxed);
+        Err(())
     }
 
     /// Sends the newest Fix if it is due, not stale, and the client's window has room; a
@@ -267,7 +332,12 @@ impl Client<'_> {
                 send(&mut self.socket, &pong.to_string(), self.counts).await
             }
             Some(ClientMessage::Ack(n)) => {
-                self.acked = self.acked.max(n.min(self.sequence));
+                let acked = n.min(self.sequence);
+                if acked > self.acked {
+                    // Progress: the client is taking its messages, however slowly.
+                    self.full_since = None;
+                }
+                self.acked = self.acked.max(acked);
                 match latest {
                     Some(fix) if self.held => self.offer(&fix).await,
                     _ => Ok(()),
