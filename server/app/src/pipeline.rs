@@ -609,7 +609,12 @@ fn recorded_images(
                 .join(IMAGES_DIR)
                 .join(c)
                 .join(format!("{frame:06}.jpg"));
-            image::open(path).ok().map(|i| i.to_luma8())
+            let mut bytes = Vec::new();
+            // A link in a session's images is not followed (recorder::session::open_no_follow).
+            crate::recorder::session::open_no_follow(&path)
+                .and_then(|mut f| std::io::Read::read_to_end(&mut f, &mut bytes))
+                .ok()?;
+            image::load_from_memory(&bytes).ok().map(|i| i.to_luma8())
         })
         .collect()
 }

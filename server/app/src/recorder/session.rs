@@ -3,7 +3,9 @@
 //! exactly the configuration and calibration it ran with.
 
 use std::collections::BTreeMap;
-use std::io::Write;
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Write};
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -35,6 +37,46 @@ pub fn validate_id(id: &str) -> anyhow::Result<()> {
         bail!("session id {id:?}: only letters, digits, '_' and '-' are allowed");
     }
     Ok(())
+}
+
+/// Opens a file of a session for reading, refusing a symbolic link (ELOOP): a link inside the
+/// sessions folder must not serve, export or replay a file from elsewhere.
+pub fn open_no_follow(path: &Path) -> std::io::Result<File> {
+    OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NOFOLLOW)
+        .open(path)
+}
+
+/// The start time (s since the Unix epoch) that an id's leading `YYYYMMDDTHHMMSSZ` encodes.
+pub fn start_time_of_id(id: &str) -> Option<f64> {
+    let s = id.get(..16)?.as_bytes();
+    if s[8] != b'T' || s[15] != b'Z' {
+        return None;
+    }
+    let num = |from: usize, to: usize| -> Option<i64> {
+        let digits = std::str::from_utf8(&s[from..to]).ok()?;
+        digits
+            .bytes()
+            .all(|b| b.is_ascii_digit())
+            .then(|| digits.parse().ok())?
+    };
+    let (y, m, d) = (num(0, 4)?, num(4, 6)?, num(6, 8)?);
+    let (hh, mm, ss) = (num(9, 11)?, num(11, 13)?, num(13, 15)?);
+    if !(1..=12).contains(&m) || !(1..=31).contains(&d) || hh > 23 || mm > 59 || ss > 60 {
+        return None;
+    }
+    Some((days_from_civil(y, m, d) * 86_400 + hh * 3600 + mm * 60 + ss) as f64)
+}
+
+/// Days since 1970-01-01 of a proleptic Gregorian date (H. Hinnant's `days_from_civil`).
+fn days_from_civil(y: i64, m: i64, d: i64) -> i64 {
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let doy = (153 * (m + if m > 2 { -3 } else { 9 }) + 2) / 5 + d - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    era * 146_097 + doe - 719_468
 }
 
 /// `YYYYMMDDTHHMMSSZ` for a time in s since the Unix epoch (UTC).
@@ -136,7 +178,9 @@ impl SessionMeta {
 
     pub fn read(dir: &Path) -> anyhow::Result<SessionMeta> {
         let path = dir.join(SESSION_FILE);
-        let text = std::fs::read_to_string(&path)
+        let mut text = String::new();
+        open_no_follow(&path)
+            .and_then(|mut f| f.read_to_string(&mut text))
             .with_context(|| format!("cannot read {}", path.display()))?;
         SessionMeta::parse(&path, &text)
     }
@@ -342,5 +386,25 @@ mod tests {
         // 2026-12-13 16:00:00 UTC.
         assert_eq!(utc_id(1_797_177_600.7), "20261213T160000Z");
         assert_eq!(utc_id(951_782_400.0), "20000229T000000Z");
+    }
+
+    #[test]
+    fn an_id_gives_back_its_start_time() {
+        for t in [0.0, 951_782_400.0, 1_797_177_600.0, 4_102_444_799.0] {
+            assert_eq!(start_time_of_id(&utc_id(t)), Some(t));
+        }
+        assert_eq!(
+            start_time_of_id("20261213T160000Z-2"),
+            Some(1_797_177_600.0)
+        );
+        for bad in [
+            "",
+            "copy",
+            "20261313T160000Z",
+            "2026121xT160000Z",
+            "20261213X160000Z",
+        ] {
+            assert_eq!(start_time_of_id(bad), None, "{bad}");
+        }
     }
 }

@@ -122,6 +122,16 @@ impl JsonlWriter {
         Ok(())
     }
 
+    /// The file's hard links: 0 once it has been deleted.
+    pub fn links(&self) -> anyhow::Result<u64> {
+        use std::os::unix::fs::MetadataExt;
+        let meta = self
+            .file
+            .metadata()
+            .with_context(|| format!("cannot stat {}", self.path.display()))?;
+        Ok(meta.nlink())
+    }
+
     pub fn lines(&self) -> u64 {
         self.lines
     }
@@ -241,8 +251,9 @@ pub struct JsonlReader<T, R = BufReader<File>> {
 }
 
 impl<T: DeserializeOwned> JsonlReader<T> {
+    /// Opens the file; a symbolic link is refused (see [`super::session::open_no_follow`]).
     pub fn open(path: &Path) -> anyhow::Result<Self> {
-        let lines = match File::open(path) {
+        let lines = match super::session::open_no_follow(path) {
             Ok(f) => Some(BufReader::new(f)),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
             Err(e) => return Err(e).with_context(|| format!("cannot read {}", path.display())),
