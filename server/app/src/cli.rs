@@ -149,6 +149,11 @@ pub struct ServeArgs {
     /// Do not record.
     #[arg(long)]
     pub no_record: bool,
+    /// Keep all sessions under --sessions (the running ones included) under this many bytes,
+    /// deleting the oldest finished ones (never one being recorded, by this server or
+    /// another); 0: no budget.
+    #[arg(long, default_value_t = 20 << 30)]
+    pub sessions_budget_bytes: u64,
     /// Frames per second of the simulator and of a frame folder (default: the site's
     /// `[server] sim_rate_hz`).
     #[arg(long)]

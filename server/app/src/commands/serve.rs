@@ -101,7 +101,10 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
             &args.sessions,
             &site,
             &source.describe(),
-            RecorderSettings::default(),
+            RecorderSettings {
+                budget_bytes: args.sessions_budget_bytes,
+                ..RecorderSettings::default()
+            },
         )
         .with_context(|| format!("--sessions {}: cannot record", args.sessions.display()))?;
         (Some(recorder), Some(SessionStore::new(&args.sessions)))

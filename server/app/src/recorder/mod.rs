@@ -18,12 +18,18 @@
 //! | `events.jsonl` | [`records::EventRecord`]s: `start`, `stop`, `camera_down`/`camera_up`, `alarm`, `budget`, and the caller's |
 //! | `images/<camera>/<frame>.jpg` | grey JPEG of every Nth frame (a frame folder: `digsight estimate` reads it) |
 //! | `recording.rrd` | the Rerun recording of the run (`crate::visualiser`), when `[rerun] record` |
+//!
+//! While a session records, its recorder holds an `flock` on the session's folder (`lock`):
+//! that, not this process's memory, is what "running" means, to this server and to any other
+//! on the same sessions folder. Nothing under the sessions folder that is a symbolic link is
+//! followed (`session::open_no_follow`).
 
 // A few accessors (a session's folder and metadata, a reader's issues) serve the tests and the
 // review views to come (issue 7).
 #![allow(dead_code)]
 
 pub mod export;
+pub mod lock;
 pub mod recording;
 pub mod records;
 pub mod replay;
@@ -45,6 +51,7 @@ mod tests {
     use std::path::{Path, PathBuf};
     use std::time::Instant;
 
+    use super::store::SessionState;
     use super::*;
     use crate::estimation::Estimator;
     use crate::sim::SimSource;
@@ -80,7 +87,7 @@ mod tests {
         let dir: PathBuf = recorder.dir().to_owned();
         let id = recorder.id().to_string();
         let store = SessionStore::new(root.path());
-        assert_eq!(store.info(&id).unwrap().state, "running");
+        assert_eq!(store.info(&id).unwrap().state, SessionState::Running);
         assert!(
             store.delete(&id).is_err(),
             "the running session is not deleted"
@@ -117,19 +124,15 @@ mod tests {
         let images = store::disk_use(&dir.join("images"));
 
         let info = store.info(&id).unwrap();
-        assert_eq!(info.state, "closed");
-        assert_eq!(info.meta.counts.frames, 6);
-        assert_eq!(info.meta.counts.fixes, 6);
-        assert_eq!(info.meta.counts.images, 4, "frames 0 and 3, two cameras");
-        assert_eq!(info.meta.counts.images_dropped, 0);
+        assert_eq!(info.state, SessionState::Closed);
+        let meta = info.meta.clone().unwrap();
+        assert_eq!(meta.counts.frames, 6);
+        assert_eq!(meta.counts.fixes, 6);
+        assert_eq!(meta.counts.images, 4, "frames 0 and 3, two cameras");
+        assert_eq!(meta.counts.images_dropped, 0);
         assert!(dir.join("images/bench/000003.jpg").is_file());
         assert!(!dir.join("images/bench/000001.jpg").exists());
-        let config: Vec<_> = info
-            .meta
-            .config_files
-            .iter()
-            .map(|c| c.copy.as_str())
-            .collect();
+        let config: Vec<_> = meta.config_files.iter().map(|c| c.copy.as_str()).collect();
         for name in [
             "sim-site.toml",
             "sim-stick.json",
@@ -282,12 +285,7 @@ mod tests {
             r.stop().unwrap();
         }
         // Same second: suffixed ids, and the listing is newest first.
-        let listed: Vec<String> = store
-            .list()
-            .unwrap()
-            .into_iter()
-            .map(|s| s.meta.id)
-            .collect();
+        let listed: Vec<String> = store.list().unwrap().into_iter().map(|s| s.id).collect();
         let mut newest_first = ids.clone();
         newest_first.reverse();
         assert_eq!(listed, newest_first);
@@ -306,18 +304,16 @@ mod tests {
             },
         )
         .unwrap();
-        let left: Vec<String> = store
-            .list()
-            .unwrap()
-            .into_iter()
-            .map(|s| s.meta.id)
-            .collect();
+        let left: Vec<String> = store.list().unwrap().into_iter().map(|s| s.id).collect();
         assert_eq!(left, vec![running.id().to_string(), ids[2].clone()]);
         // A session that ended without a stop (a crash) is "interrupted", and deletable.
         let p = root.path().join(&ids[2]).join("session.json");
         let text = std::fs::read_to_string(&p).unwrap();
         std::fs::write(&p, text.replace("\"closed\": true", "\"closed\": false")).unwrap();
-        assert_eq!(store.info(&ids[2]).unwrap().state, "interrupted");
+        assert_eq!(
+            store.info(&ids[2]).unwrap().state,
+            SessionState::Interrupted
+        );
         // Even a budget of nothing keeps the running session.
         let deleted = store.enforce_budget(0, None).unwrap();
         assert_eq!(deleted, vec![ids[2].clone()]);
@@ -326,6 +322,6 @@ mod tests {
         let events = std::fs::read_to_string(running.dir().join("events.jsonl")).unwrap();
         assert_eq!(events.matches("\"budget\"").count(), 2, "{events}");
         drop(running);
-        assert_eq!(store.list().unwrap()[0].state, "closed");
+        assert_eq!(store.list().unwrap()[0].state, SessionState::Closed);
     }
 }

@@ -4,18 +4,24 @@
 //! `session.json` is rewritten (atomically) and the disk budget enforced only every few
 //! seconds. The syncs of `writer`'s loss bound run on the caller's thread (a few ms each, every
 //! `sync_every_lines` lines).
+//!
+//! The recorder holds its folder's lock ([`super::lock`]) from the folder's creation to
+//! [`Recorder::stop`]: every process sees the session as running, and none deletes it. If the
+//! folder is deleted anyway (by hand, or by a program that ignores the lock), the next frame
+//! finds its files unlinked and the recorder fails from then on, instead of writing into
+//! deleted files.
 
-use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
+use anyhow::{Context, bail};
 use digsight_guidance::fix::{AlarmLevel, Fix};
 use image::GrayImage;
 use serde::{Deserialize, Serialize};
 
+use super::lock::SessionLock;
 use super::records::{EventRecord, FrameRecord};
 use super::session::{
     CONFIG_DIR, Counts, EVENTS_FILE, FIXES_FILE, IMAGES_DIR, INPUTS_FILE, SessionMeta, copy_config,
@@ -31,15 +37,6 @@ use crate::site::SiteConfig;
 const META_INTERVAL: Duration = Duration::from_secs(5);
 /// How often the disk budget is enforced while recording.
 const BUDGET_INTERVAL: Duration = Duration::from_secs(30);
-
-/// Session folders being recorded in this process (the store never deletes them).
-static RUNNING: Mutex<BTreeSet<PathBuf>> = Mutex::new(BTreeSet::new());
-
-/// Is the session folder being recorded by this process.
-pub(crate) fn is_running(dir: &Path) -> bool {
-    let dir = dir.canonicalize().unwrap_or_else(|_| dir.to_owned());
-    RUNNING.lock().expect("running lock").contains(&dir)
-}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -73,7 +70,10 @@ impl Default for RecorderSettings {
 pub struct Recorder {
     dir: PathBuf,
     root: PathBuf,
-    running_key: PathBuf,
+    /// Held until [`Recorder::stop`] (None after it).
+    lock: Option<SessionLock>,
+    /// Why the recorder no longer writes (its folder was deleted under it).
+    lost: Option<String>,
     settings: RecorderSettings,
     meta: SessionMeta,
     inputs: JsonlWriter,
@@ -100,6 +100,8 @@ impl Recorder {
     ) -> anyhow::Result<Recorder> {
         let start = now_s();
         let (id, dir) = create_session_dir(root, start)?;
+        let lock = SessionLock::new_session(&dir)
+            .with_context(|| format!("{}: cannot lock the new session", dir.display()))?;
         let (site_file, config_files) = match copy_config(&site.path, &dir.join(CONFIG_DIR)) {
             Ok(c) => c,
             Err(e) => {
@@ -136,16 +138,20 @@ impl Recorder {
             settings: serde_json::to_value(&settings)?,
             config_files,
         };
-        let running_key = dir.canonicalize()?;
         let (dir_for_encoder, settings_quality) =
             (dir.join(IMAGES_DIR), settings.jpeg_quality.clamp(1, 100));
+        // Created here, so that the encoder creates only the cameras' folders in it and never
+        // recreates a session folder deleted under it.
+        std::fs::create_dir(&dir_for_encoder)
+            .with_context(|| format!("cannot create {}", dir_for_encoder.display()))?;
         let mut recorder = Recorder {
             inputs: JsonlWriter::create(&dir.join(INPUTS_FILE), n, sync)?,
             fixes: JsonlWriter::create(&dir.join(FIXES_FILE), n, sync)?,
             events: JsonlWriter::create(&dir.join(EVENTS_FILE), n, sync)?,
             root: root.to_owned(),
             dir,
-            running_key: running_key.clone(),
+            lock: Some(lock),
+            lost: None,
             settings,
             meta,
             last_meta: Instant::now(),
@@ -163,7 +169,6 @@ impl Recorder {
         ] {
             recorder.syncer.add(w)?;
         }
-        RUNNING.lock().expect("running lock").insert(running_key);
         recorder.meta.write(&recorder.dir)?;
         // The new files' names survive a power cut too.
         std::fs::File::open(&recorder.dir)?.sync_all()?;
@@ -195,6 +200,7 @@ impl Recorder {
         seen: &[CameraDetections],
         images: Option<&[Option<GrayImage>]>,
     ) -> anyhow::Result<()> {
+        self.still_recording()?;
         self.inputs
             .append(&FrameRecord::new(frame, time, reading, seen))?;
         // Images of the session's 1st, (N+1)th, … frame.
@@ -238,6 +244,7 @@ impl Recorder {
     /// Records a Fix as given (the replay compares Fixes without the sender's `age_s` and
     /// `sequence`, so stamped or not does not matter). A change of the alarm level is an event.
     pub fn record_fix(&mut self, fix: &Fix) -> anyhow::Result<()> {
+        self.still_recording()?;
         self.fixes.append(fix)?;
         self.meta.counts.fixes += 1;
         if self.alarm != Some(fix.alarm) {
@@ -260,6 +267,7 @@ impl Recorder {
 
     /// Records an event (`kind`: e.g. `source_ended`, `camera_down`; free `message`).
     pub fn event(&mut self, kind: &str, message: &str) -> anyhow::Result<()> {
+        self.still_recording()?;
         self.events.append(&EventRecord {
             time: now_s(),
             kind: kind.into(),
@@ -269,7 +277,36 @@ impl Recorder {
         Ok(())
     }
 
+    /// Fails once the session's folder has been found deleted.
+    fn still_recording(&self) -> anyhow::Result<()> {
+        match &self.lost {
+            Some(why) => bail!("session {}: not recording: {why}", self.meta.id),
+            None => Ok(()),
+        }
+    }
+
+    /// Notices a folder deleted under the recorder: a deleted folder or an unlinked file has
+    /// no links left (two `fstat`s a frame: negligible beside the JSON of a frame).
+    fn check_not_deleted(&mut self) -> anyhow::Result<()> {
+        let folder_gone = match &self.lock {
+            Some(lock) => lock.deleted()?,
+            None => false,
+        };
+        let file_gone = self.inputs.links()? == 0;
+        if folder_gone || file_gone {
+            let why = format!(
+                "its folder {} was deleted while it recorded",
+                self.dir.display()
+            );
+            eprintln!("recorder: session {}: {why}; recording stops", self.meta.id);
+            self.lost = Some(why);
+            self.still_recording()?;
+        }
+        Ok(())
+    }
+
     fn housekeeping(&mut self) -> anyhow::Result<()> {
+        self.check_not_deleted()?;
         if self.last_meta.elapsed() >= META_INTERVAL {
             self.last_meta = Instant::now();
             self.encoder.count(&mut self.meta.counts);
@@ -288,7 +325,8 @@ impl Recorder {
             return Ok(());
         }
         let deleted = SessionStore::new(&self.root)
-            .enforce_budget(self.settings.budget_bytes, Some(&self.meta.id))?;
+            .enforce_budget(self.settings.budget_bytes, Some(&self.meta.id))
+            .context("the disk budget")?;
         for id in deleted {
             self.event("budget", &format!("deleted session {id} (disk budget)"))?;
         }
@@ -301,6 +339,11 @@ impl Recorder {
             return Ok(());
         }
         self.stopped = true;
+        if self.lost.is_some() {
+            self.encoder.finish();
+            self.lock = None;
+            return self.still_recording();
+        }
         let result = (|| {
             self.encoder.finish();
             self.encoder.count(&mut self.meta.counts);
@@ -313,10 +356,8 @@ impl Recorder {
             self.meta.closed = true;
             self.meta.write(&self.dir)
         })();
-        RUNNING
-            .lock()
-            .expect("running lock")
-            .remove(&self.running_key);
+        // Released last: the session is "running" until session.json says it is closed.
+        self.lock = None;
         result
     }
 }
@@ -404,7 +445,13 @@ impl ImageEncoder {
 
 /// `<dir>/<frame>.jpg`, whole: written beside, then renamed into place.
 fn write_jpeg(dir: &Path, frame: u64, image: &GrayImage, quality: u8) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir)?;
+    // Not `create_dir_all`: that would recreate a session folder deleted under the recorder.
+    match std::fs::create_dir(dir) {
+        Err(e) if e.kind() != std::io::ErrorKind::AlreadyExists => {
+            return Err(e).with_context(|| format!("cannot create {}", dir.display()));
+        }
+        _ => {}
+    }
     let mut jpeg = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, quality)
         .encode_image(image)
