@@ -171,6 +171,47 @@ pub fn get_bytes(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
     (code, body.to_vec())
 }
 
+/// [`get_bytes`] as a slow client reads (a reviewer on a site's mobile link): a small receive
+/// buffer, `chunk` bytes at a time with a `pause` between them, so that the server's writing
+/// of the body waits on the client.
+pub fn get_bytes_slowly(
+    addr: SocketAddr,
+    path: &str,
+    chunk: usize,
+    pause: Duration,
+) -> (u16, Vec<u8>) {
+    let socket = socket2::Socket::new(
+        socket2::Domain::for_address(addr),
+        socket2::Type::STREAM,
+        None,
+    )
+    .unwrap();
+    socket.set_recv_buffer_size(chunk).unwrap();
+    socket.connect(&addr.into()).unwrap();
+    let mut s: TcpStream = socket.into();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut response = Vec::new();
+    let mut buf = vec![0; chunk];
+    loop {
+        let n = s.read(&mut buf).unwrap();
+        if n == 0 {
+            break;
+        }
+        response.extend_from_slice(&buf[..n]);
+        std::thread::sleep(pause);
+    }
+    let (code, body) = split_response(&response);
+    let head = String::from_utf8_lossy(&response[..response.len() - body.len()]).to_lowercase();
+    if head.contains("transfer-encoding: chunked") {
+        return (code, dechunk(body));
+    }
+    (code, body.to_vec())
+}
+
 /// The payload of a chunked HTTP/1.1 body.
 fn dechunk(mut body: &[u8]) -> Vec<u8> {
     let mut out = Vec::new();

@@ -7,7 +7,11 @@
 //! from T seconds into the session), `GET /api/sessions/{id}/fixes?from=T&to=T` (the recorded
 //! Fixes of that span, for the review view's scrubbing) and `GET /api/sessions/{id}/events` (the
 //! session's events: alarm changes, cameras down and up, start and stop). Every id is checked against the session-id grammar before
-//! any path is formed, so no request reaches outside the sessions folder.
+//! any path is formed, so no request reaches outside the sessions folder, and no symbolic link
+//! in it is followed (`recorder::session::open_no_follow`).
+//!
+//! Error messages name paths relative to the sessions folder (`<id>/fixes.jsonl`): a client
+//! learns nothing of the server's file system. The full error goes to the server's log.
 
 use std::time::Duration;
 
@@ -16,13 +20,55 @@ use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Path, Query, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use futures_util::{SinkExt, StreamExt};
 use serde::Deserialize;
 
 use super::AppState;
+use crate::recorder::store::SessionError;
 use crate::recorder::{RRD_FILE, SessionStore, export_tar_gz, replay_fixes, validate_id};
+
+/// The replay's speed range (1 = real time): below it a replay would hold its WebSocket slot
+/// for ever without progressing.
+const MIN_SPEED: f64 = 0.01;
+const MAX_SPEED: f64 = 100.0;
+
+/// Largest WebSocket message (and frame) a replay accepts from its client: the protocol sends
+/// nothing but a close, and axum's default (64 MiB) lets any viewer make the server buffer
+/// that much.
+const MAX_INCOMING_BYTES: usize = 4 << 10;
 
 fn refuse(code: StatusCode, message: String) -> Response {
     (code, Json(serde_json::json!({ "error": message }))).into_response()
+}
+
+/// A refusal of an error that may name server paths: the client gets it with paths relative
+/// to the sessions folder, the server's log gets it whole.
+fn failed(store: &SessionStore, code: StatusCode, full: String) -> Response {
+    let public = store.relative(&full);
+    if public != full || code.is_server_error() {
+        eprintln!("digsight: sessions: {full}");
+    }
+    refuse(code, public)
+}
+
+/// The answer to a store's refusal.
+fn session_error(store: &SessionStore, e: &SessionError) -> Response {
+    let code = match e {
+        SessionError::BadId(_) => StatusCode::BAD_REQUEST,
+        SessionError::NotFound(_) => StatusCode::NOT_FOUND,
+        SessionError::Running(_) => StatusCode::CONFLICT,
+        SessionError::Io { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+    };
+    failed(store, code, e.to_string())
+}
+
+/// An error of reading a session's files: the store's own refusal if it is one, else
+/// `otherwise`.
+fn read_error(store: &SessionStore, e: &anyhow::Error, otherwise: StatusCode) -> Response {
+    match e.downcast_ref::<SessionError>() {
+        Some(e) => session_error(store, e),
+        None => failed(store, otherwise, format!("{e:#}")),
+    }
 }
 
 /// The store and a checked session id, or the response that refuses them.
@@ -37,11 +83,13 @@ fn checked(state: &AppState, id: &str) -> Result<SessionStore, Response> {
     Ok(store)
 }
 
-/// A checked session id's folder, or the response that refuses it.
-fn checked_dir(state: &AppState, id: &str) -> Result<std::path::PathBuf, Response> {
-    checked(state, id)?
-        .dir(id)
-        .map_err(|e| refuse(StatusCode::NOT_FOUND, format!("{e:#}")))
+/// A checked session id's store and folder, or the response that refuses them.
+fn checked_dir(state: &AppState, id: &str) -> Result<(SessionStore, std::path::PathBuf), Response> {
+    let store = checked(state, id)?;
+    match store.dir(id) {
+        Ok(dir) => Ok((store, dir)),
+        Err(e) => Err(session_error(&store, &e)),
+    }
 }
 
 pub async fn list(State(state): State<AppState>) -> Response {
@@ -49,7 +97,7 @@ pub async fn list(State(state): State<AppState>) -> Response {
         None => Json(serde_json::json!([])).into_response(),
         Some(store) => match store.list() {
             Ok(list) => Json(list).into_response(),
-            Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, format!("{e:#}")),
+            Err(e) => session_error(store, &e),
         },
     }
 }
@@ -61,7 +109,7 @@ pub async fn info(State(state): State<AppState>, Path(id): Path<String>) -> Resp
     };
     match store.info(&id) {
         Ok(info) => Json(info).into_response(),
-        Err(e) => refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+        Err(e) => session_error(&store, &e),
     }
 }
 
@@ -82,7 +130,7 @@ pub async fn as_built(State(state): State<AppState>, Path(id): Path<String>) -> 
             csv,
         )
             .into_response(),
-        Err(e) => refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+        Err(e) => read_error(&store, &e, StatusCode::NOT_FOUND),
     }
 }
 
@@ -93,15 +141,14 @@ pub async fn rrd(
     Path(id): Path<String>,
     request: axum::extract::Request,
 ) -> Response {
-    let store = match checked(&state, &id) {
-        Ok(s) => s,
+    let (store, dir) = match checked_dir(&state, &id) {
+        Ok(d) => d,
         Err(r) => return r,
     };
-    let path = match store.dir(&id) {
-        Ok(d) => d.join(RRD_FILE),
-        Err(e) => return refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
-    };
-    if !path.is_file() {
+    let path = dir.join(RRD_FILE);
+    // `ServeFile` follows links: a link is refused before it opens the file (the folder was
+    // checked the same way).
+    if !std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_file()) {
         return refuse(
             StatusCode::NOT_FOUND,
             format!("session {id} has no Rerun recording"),
@@ -119,13 +166,13 @@ pub async fn rrd(
             }
             response.into_response()
         }
-        Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+        Err(e) => failed(&store, StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
     }
 }
 
 /// The whole session as one `.tar.gz`, produced on a blocking thread as it is sent.
 pub async fn export(State(state): State<AppState>, Path(id): Path<String>) -> Response {
-    let dir = match checked_dir(&state, &id) {
+    let (store, dir) = match checked_dir(&state, &id) {
         Ok(d) => d,
         Err(r) => return r,
     };
@@ -134,8 +181,10 @@ pub async fn export(State(state): State<AppState>, Path(id): Path<String>) -> Re
     tokio::task::spawn_blocking(move || {
         let mut out = ChannelWriter(tx.clone());
         if let Err(e) = export_tar_gz(&dir, &name, &mut out) {
+            eprintln!("digsight: sessions: export of {name} failed: {e:#}");
             // The client sees a broken download rather than a truncated archive passed as whole.
-            let _ = tx.blocking_send(Err(std::io::Error::other(format!("{e:#}"))));
+            let message = store.relative(&format!("{e:#}"));
+            let _ = tx.blocking_send(Err(std::io::Error::other(message)));
         }
     });
     // Fused: the compression layer (a client that accepts gzip) polls the body once more after
@@ -178,18 +227,15 @@ pub async fn delete(State(state): State<AppState>, Path(id): Path<String>) -> Re
         Ok(s) => s,
         Err(r) => return r,
     };
-    if store.info(&id).is_err() {
-        return refuse(StatusCode::NOT_FOUND, format!("no session {id}"));
-    }
     match store.delete(&id) {
         Ok(()) => StatusCode::NO_CONTENT.into_response(),
-        Err(e) => refuse(StatusCode::CONFLICT, format!("{e:#}")),
+        Err(e) => session_error(&store, &e),
     }
 }
 
 #[derive(Debug, Deserialize)]
 pub struct ReplayQuery {
-    /// Playback speed (1 = real time; default 1; at most 100).
+    /// Playback speed (1 = real time; default 1; from 0.01 to 100).
     speed: Option<f64>,
     /// Start this many seconds into the session (default 0).
     from: Option<f64>,
@@ -201,32 +247,55 @@ pub async fn replay(
     Path(id): Path<String>,
     Query(query): Query<ReplayQuery>,
 ) -> Response {
-    let store = match checked(&state, &id) {
-        Ok(s) => s,
+    let (_, dir) = match checked_dir(&state, &id) {
+        Ok(d) => d,
         Err(r) => return r,
     };
-    let dir = match store.dir(&id) {
-        Ok(d) if d.is_dir() => d,
-        _ => return refuse(StatusCode::NOT_FOUND, format!("no session {id}")),
-    };
     let speed = query.speed.unwrap_or(1.0);
-    if !(speed.is_finite() && speed > 0.0 && speed <= 100.0) {
-        return refuse(StatusCode::BAD_REQUEST, "speed must be in (0, 100]".into());
+    if !(MIN_SPEED..=MAX_SPEED).contains(&speed) {
+        return refuse(
+            StatusCode::BAD_REQUEST,
+            format!("speed must be from {MIN_SPEED} to {MAX_SPEED} (1 = real time)"),
+        );
     }
     let from = query.from.unwrap_or(0.0).max(0.0);
     let slot = match super::stream::slot(&state) {
         Ok(s) => s,
         Err(r) => return r,
     };
-    ws.on_upgrade(move |socket| async move {
-        play(socket, dir, speed, from).await;
-        drop(slot);
-    })
+    ws.max_message_size(MAX_INCOMING_BYTES)
+        .max_frame_size(MAX_INCOMING_BYTES)
+        .on_upgrade(move |socket| async move {
+            play(socket, dir, speed, from).await;
+            drop(slot);
+        })
+}
+
+/// Plays the replay while reading what the client sends: its close ends the replay at once,
+/// and a message over [`MAX_INCOMING_BYTES`] (an error of the socket) ends the connection.
+async fn play(socket: WebSocket, dir: std::path::PathBuf, speed: f64, from: f64) {
+    let (mut sender, mut receiver) = socket.split();
+    let listening = async move {
+        while let Some(Ok(message)) = receiver.next().await {
+            if matches!(message, Message::Close(_)) {
+                return;
+            }
+        }
+    };
+    tokio::select! {
+        () = send_fixes(&mut sender, dir, speed, from) => {}
+        () = listening => {}
+    }
 }
 
 /// Sends the recorded Fixes, each after the recorded gap to the previous one divided by the
 /// speed; the file is read on a blocking thread.
-async fn play(mut socket: WebSocket, dir: std::path::PathBuf, speed: f64, from: f64) {
+async fn send_fixes(
+    socket: &mut futures_util::stream::SplitSink<WebSocket, Message>,
+    dir: std::path::PathBuf,
+    speed: f64,
+    from: f64,
+) {
     let (tx, mut rx) = tokio::sync::mpsc::channel::<(f64, String)>(64);
     tokio::task::spawn_blocking(move || {
         let Ok(fixes) = replay_fixes(&dir) else {
@@ -292,10 +361,11 @@ pub async fn fixes(
             "from and to must be numbers".into(),
         );
     }
-    let read = tokio::task::spawn_blocking(move || store.fixes(&id)).await;
+    let reader = store.clone();
+    let read = tokio::task::spawn_blocking(move || reader.fixes(&id)).await;
     let all = match read {
         Ok(Ok((all, _))) => all,
-        Ok(Err(e)) => return refuse(StatusCode::NOT_FOUND, format!("{e:#}")),
+        Ok(Err(e)) => return read_error(&store, &e, StatusCode::NOT_FOUND),
         Err(e) => return refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
     };
     let start = all.first().map(|f| f.time);
@@ -321,7 +391,7 @@ pub async fn fixes(
 
 /// The session's events (`events.jsonl`) as one array of `{time, kind, message}`.
 pub async fn events(State(state): State<AppState>, Path(id): Path<String>) -> Response {
-    let dir = match checked_dir(&state, &id) {
+    let (store, dir) = match checked_dir(&state, &id) {
         Ok(d) => d,
         Err(r) => return r,
     };
@@ -333,7 +403,7 @@ pub async fn events(State(state): State<AppState>, Path(id): Path<String>) -> Re
     .await;
     match read {
         Ok(Ok(events)) => Json(events).into_response(),
-        Ok(Err(e)) => refuse(StatusCode::INTERNAL_SERVER_ERROR, format!("{e:#}")),
+        Ok(Err(e)) => read_error(&store, &e, StatusCode::INTERNAL_SERVER_ERROR),
         Err(e) => refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
     }
 }
