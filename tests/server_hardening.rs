@@ -665,11 +665,50 @@ fn the_recording_servers_memory_stays_flat_at_the_full_rate() {
         "RssAnon (median of 10) {rss_before:.1} -> {rss_after:.1} MB over {frames} frames \
          recorded (.rrd {rrd_mb:.1} MB)"
     );
-    assert!(frames >= 100, "the server recorded at speed: {frames} frames in 45 s");
+    assert!(
+        frames >= 100,
+        "the server recorded at speed: {frames} frames in 45 s"
+    );
     // 2 MB of allocator noise and 5 kB a frame: the footer index alone took about 27 kB.
     let allowed = 2.0 + 0.005 * frames as f64;
     assert!(
         grown < allowed,
         "memory grew by {grown:.1} MB over {frames} frames (allowed {allowed:.1} MB)"
     );
+}
+
+/// Item 11: an operator's design switch that fails names the file and what is wrong with it,
+/// never where the server keeps its files.
+#[test]
+fn design_switch_errors_name_no_server_path() {
+    let scratch = tempfile::tempdir().unwrap();
+    let designs = scratch.path().join("designs");
+    copy_dir(&repo("design_profiles"), &designs);
+    std::fs::write(
+        designs.join("broken.xml"),
+        "<LandXML><Alignments><Alignment",
+    )
+    .unwrap();
+    let site = sim_site_copy(scratch.path(), |text| {
+        text.replace(
+            &repo("design_profiles").display().to_string(),
+            &designs.display().to_string(),
+        )
+    });
+    let mut args = vec![
+        "--config".to_string(),
+        site.display().to_string(),
+        "--no-record".into(),
+    ];
+    args.extend(token_args(scratch.path()));
+    let server = start(&strs(&args));
+    let root = scratch.path().display().to_string();
+    for (file, expected) in [("broken.xml", 422), ("missing.xml", 404)] {
+        let json = format!(r#"{{"file": "{file}"}}"#);
+        let (code, body) =
+            request_as_operator(server.addr, "POST", "/api/design/active", Some(&json));
+        assert_eq!(code, expected, "{file}: {body}");
+        assert!(body.contains(file), "the file is named: {body}");
+        assert!(!body.contains(&root), "no server path: {body}");
+    }
 }

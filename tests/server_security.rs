@@ -515,18 +515,6 @@ fn wait_for_guided_fixes_as_viewer(addr: SocketAddr) {
     assert!(first.is_ok(), "{first:?}");
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap().flatten() {
-        let target = to.join(entry.file_name());
-        if entry.path().is_dir() {
-            copy_dir(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), target).unwrap();
-        }
-    }
-}
-
 #[test]
 fn https_through_rustls_with_secure_cookies() {
     let scratch = tempfile::tempdir().unwrap();

@@ -204,18 +204,6 @@ fn recorded_session() -> (tempfile::TempDir, PathBuf, String) {
     (scratch, sessions, id)
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap().flatten() {
-        let target = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), target).unwrap();
-        }
-    }
-}
-
 /// Replaces `file` by a link to `canary`.
 fn link(canary: &Path, file: &Path) {
     let _ = std::fs::remove_file(file);

@@ -334,12 +334,30 @@ pub fn render_sim(site: &Path, frames: u64, rate: &str, out: &Path) {
     );
 }
 
-/// A process's resident anonymous memory (heap and stacks, not mapped files), MB.
-pub fn rss_anon_mb(pid: u32) -> f64 {
+/// A memory figure of a process from `/proc/PID/status` (e.g. `RssAnon`, `VmHWM`), MB.
+pub fn proc_status_mb(pid: u32, field: &str) -> f64 {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
     status
         .lines()
-        .find_map(|l| l.strip_prefix("RssAnon:"))
+        .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
         .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// A process's resident anonymous memory (heap and stacks, not mapped files), MB.
+pub fn rss_anon_mb(pid: u32) -> f64 {
+    proc_status_mb(pid, "RssAnon")
+}
+
+/// Copies a folder and everything in it.
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap().flatten() {
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).unwrap();
+        }
+    }
 }

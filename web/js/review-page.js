@@ -161,7 +161,7 @@ async function start() {
     const duration = (s.end_time ?? Date.now() / 1000) - s.start_time;
     list.append(el('li', {}, el('button', { type: 'button', 'data-id': s.id, 'aria-pressed': 'false', onclick: () => select(s) },
       el('b', {}, s.id), el('br'), `${new Date(s.start_time * 1000).toLocaleString()} · ${duration.toFixed(0)} s · ${s.state}`, el('br'),
-      el('small', {}, `${s.source} · ${s.counts ? s.counts.fixes : '?'} Fixes`))));
+      el('small', {}, s.state === 'unreadable' ? `unreadable: ${s.reason ?? 'session.json'}` : `${s.source} · ${s.counts ? s.counts.fixes : '?'} Fixes`))));
   }
   const wanted = new URLSearchParams(location.search).get('session');
   const pick = sessions.find((s) => s.id === wanted);

@@ -91,15 +91,6 @@ fn listen(addr: SocketAddr, clients: usize, seconds: f64) -> (Vec<f64>, Vec<usiz
     })
 }
 
-fn peak_rss_mb(pid: u32) -> f64 {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        .map_or(f64::NAN, |kb| kb / 1024.0)
-}
-
 fn measure(frames: &std::path::Path, run: &Run) -> Observed {
     let source = format!("frames:{}", frames.display());
     let rate = run.rate_hz.to_string();
@@ -134,7 +125,7 @@ fn measure(frames: &std::path::Path, run: &Run) -> Observed {
         solve_ms,
         captured: status["pipeline"]["frames_captured"].as_u64().unwrap_or(0),
         dropped: status["pipeline"]["frames_dropped"].as_u64().unwrap_or(0),
-        peak_rss_mb: peak_rss_mb(server.child.id()),
+        peak_rss_mb: server::proc_status_mb(server.child.id(), "VmHWM"),
     }
 }
 

@@ -83,16 +83,21 @@ pub async fn switch(State(state): State<AppState>, Json(choice): Json<Choice>) -
         return refuse(
             StatusCode::NOT_FOUND,
             format!(
-                "{:?} is not a design file of {} (see /api/designs)",
-                choice.file,
-                folder.display()
+                "{:?} is not a design file of the design folder (see /api/designs)",
+                choice.file
             ),
         );
     }
     let path = folder.join(&choice.file);
     let design = match tokio::task::spawn_blocking(move || Design::load(&path)).await {
         Ok(Ok(d)) => d,
-        Ok(Err(e)) => return refuse(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()),
+        Ok(Err(e)) => {
+            eprintln!("digsight: design switch refused: {e}");
+            return refuse(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                without_folder(&e, &folder),
+            );
+        }
         Err(e) => return refuse(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
     };
     let view = drawing(&design);
@@ -112,6 +117,15 @@ pub async fn switch(State(state): State<AppState>, Json(choice): Json<Choice>) -
     active.drawing = view.clone();
     drop(active);
     Json(serde_json::json!({ "active": choice.file, "design": view })).into_response()
+}
+
+/// A loader's message with the design folder left out of its paths: a client sees the file's
+/// name and the line, never where the server keeps its files (the log has the whole message).
+fn without_folder(e: &impl std::fmt::Display, folder: &std::path::Path) -> String {
+    let folder = folder.display().to_string();
+    e.to_string()
+        .replace(&format!("{folder}/"), "")
+        .replace(&folder, "the design folder")
 }
 
 /// Shared, switchable.

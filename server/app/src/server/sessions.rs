@@ -32,11 +32,6 @@ use crate::recorder::{RRD_FILE, SessionStore, export_tar_gz, replay_fixes, valid
 const MIN_SPEED: f64 = 0.01;
 const MAX_SPEED: f64 = 100.0;
 
-/// Largest WebSocket message (and frame) a replay accepts from its client: the protocol sends
-/// nothing but a close, and axum's default (64 MiB) lets any viewer make the server buffer
-/// that much.
-const MAX_INCOMING_BYTES: usize = 4 << 10;
-
 fn refuse(code: StatusCode, message: String) -> Response {
     (code, Json(serde_json::json!({ "error": message }))).into_response()
 }
@@ -263,16 +258,16 @@ pub async fn replay(
         Ok(s) => s,
         Err(r) => return r,
     };
-    ws.max_message_size(MAX_INCOMING_BYTES)
-        .max_frame_size(MAX_INCOMING_BYTES)
-        .on_upgrade(move |socket| async move {
-            play(socket, dir, speed, from).await;
-            drop(slot);
-        })
+    // The replay's client sends nothing but a close: its messages are cut like the stream's.
+    super::stream::capped(ws).on_upgrade(move |socket| async move {
+        play(socket, dir, speed, from).await;
+        drop(slot);
+    })
 }
 
 /// Plays the replay while reading what the client sends: its close ends the replay at once,
-/// and a message over [`MAX_INCOMING_BYTES`] (an error of the socket) ends the connection.
+/// and a message over [`super::stream::MAX_CLIENT_MESSAGE`] (an error of the socket) ends the
+/// connection.
 async fn play(socket: WebSocket, dir: std::path::PathBuf, speed: f64, from: f64) {
     let (mut sender, mut receiver) = socket.split();
     let listening = async move {

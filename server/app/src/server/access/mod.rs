@@ -141,6 +141,13 @@ impl Access {
     }
 
     fn credentials(&self, headers: &HeaderMap) -> Credentials {
+        if self.operator.is_none() && self.viewer.is_none() {
+            // Nothing to guess and nothing to grant: a tool's habitual header is no offence.
+            return Credentials {
+                bearer: Shown::Nothing,
+                cookie: Shown::Nothing,
+            };
+        }
         let bearer = match headers
             .get(header::AUTHORIZATION)
             .map(|v| v.to_str().ok().and_then(|v| v.strip_prefix("Bearer ")))
@@ -472,6 +479,11 @@ mod tests {
         let basic = headers(&[(header::AUTHORIZATION, "Basic dXNlcjpwYXNz")]);
         assert_eq!(a.credentials(&basic).bearer, Shown::Wrong);
         assert!(!a.credentials(&HeaderMap::new()).offered());
+        let open = Access::default();
+        assert!(
+            !open.credentials(&wrong).offered(),
+            "a server without tokens ignores them"
+        );
     }
 
     #[test]

@@ -28,9 +28,7 @@ impl ServerNames {
     /// Whether a request's `Host` (name or address, with or without a port) is this server's.
     pub fn answers_to(&self, host: &str) -> bool {
         let name = host_name(host).to_ascii_lowercase();
-        name == "localhost"
-            || name.parse::<IpAddr>().is_ok()
-            || self.names.iter().any(|n| *n == name)
+        name == "localhost" || name.parse::<IpAddr>().is_ok() || self.names.contains(&name)
     }
 }
 
