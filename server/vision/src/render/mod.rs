@@ -10,6 +10,7 @@
 //! Pixel (u, v) covers [u − ½, u + ½] × [v − ½, v + ½] (our convention: (0, 0) is the centre of the
 //! top-left pixel).
 
+pub mod analytic;
 mod background;
 mod effects;
 pub mod placement;

@@ -1,0 +1,191 @@
+//! The optics' point-spread function, applied to the exact coverage on a grid of `s` sub-cells
+//! per pixel axis.
+//!
+//! Each sub-cell holds the exact area integral of the scene over it, and the PSF is replaced by
+//! point masses at the sub-cell lattice, each the PSF's exact integral over its sub-cell (Gaussian
+//! and box by their closed-form 1-D integrals, the disk by polygon clipping of an equal-area
+//! 720-gon). Summing the s×s blurred sub-cells of a pixel then gives
+//! Σₖ wₖ · coverage(pixel shifted by kh), h = 1/s: the pixel-integrated, blurred scene with the
+//! PSF's integral done by a lattice quadrature. Its error is second order in h (the PSF's first
+//! moment in every sub-cell cancels against its mirror image) and is measured against
+//! closed-form edge profiles in `tests/analytic_render.rs`.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::polygon::{Clipper, Grid};
+use nalgebra::Point2;
+
+/// The optics' blur. Radii and widths are in pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Psf {
+    /// A perfect lens: each pixel is the exact area coverage.
+    None,
+    /// Gaussian of standard deviation σ.
+    Gaussian { sigma_px: f64 },
+    /// Uniform disk (defocus) of this radius. Per-axis variance r²/4: a disk of radius 2σ has a
+    /// Gaussian σ's second moment.
+    Disk { radius_px: f64 },
+    /// Uniform square of this edge (e.g. a sensor's optical low-pass filter).
+    Box { width_px: f64 },
+}
+
+/// Mass beyond ±5σ of a Gaussian, 5.7e-7, is cut and the kernel renormalised.
+const GAUSSIAN_REACH_SIGMAS: f64 = 5.0;
+/// Vertices of the polygon that stands in for the disk: an equal-area 720-gon is within
+/// 1.3e-5·r of the circle everywhere.
+const DISK_VERTICES: usize = 720;
+
+impl Psf {
+    /// Whether the parameters are finite and positive.
+    pub(super) fn is_valid(&self) -> bool {
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        match *self {
+            Psf::None => true,
+            Psf::Gaussian { sigma_px } => ok(sigma_px),
+            Psf::Disk { radius_px } => ok(radius_px),
+            Psf::Box { width_px } => ok(width_px),
+        }
+    }
+
+    /// The kernel on a lattice of spacing `h` pixels.
+    pub(super) fn kernel(&self, h: f64) -> Kernel {
+        match *self {
+            Psf::None => Kernel::Separable(vec![1.0]),
+            Psf::Gaussian { sigma_px } => {
+                let r = (GAUSSIAN_REACH_SIGMAS * sigma_px / h).ceil() as i64;
+                let cdf = |x: f64| 0.5 * libm::erfc(-x / (sigma_px * std::f64::consts::SQRT_2));
+                Kernel::Separable(normalised(
+                    (-r..=r)
+                        .map(|k| {
+                            let (a, b) = ((k as f64 - 0.5) * h, (k as f64 + 0.5) * h);
+                            // Φ(b) − Φ(a) from the nearer tail, where erfc keeps its digits.
+                            if a >= 0.0 {
+                                cdf(-a) - cdf(-b)
+                            } else {
+                                cdf(b) - cdf(a)
+                            }
+                        })
+                        .collect(),
+                ))
+            }
+            Psf::Box { width_px } => {
+                let half = 0.5 * width_px;
+                let r = (half / h + 0.5).ceil() as i64;
+                Kernel::Separable(normalised(
+                    (-r..=r)
+                        .map(|k| {
+                            let (a, b) = ((k as f64 - 0.5) * h, (k as f64 + 0.5) * h);
+                            (b.min(half) - a.max(-half)).max(0.0) / width_px
+                        })
+                        .collect(),
+                ))
+            }
+            Psf::Disk { radius_px } => {
+                let r = (radius_px / h + 0.5).ceil() as usize;
+                let n = 2 * r + 1;
+                // Circumradius of the regular N-gon whose area is πr².
+                let step = std::f64::consts::TAU / DISK_VERTICES as f64;
+                let rho = radius_px * (step / step.sin()).sqrt();
+                let polygon: Vec<Point2<f64>> = (0..DISK_VERTICES)
+                    .map(|k| {
+                        let t = k as f64 * step;
+                        Point2::new(rho * t.cos(), rho * t.sin())
+                    })
+                    .collect();
+                let grid = Grid {
+                    x0: -(r as f64 + 0.5) * h,
+                    y0: -(r as f64 + 0.5) * h,
+                    cell: h,
+                    nx: n,
+                    ny: n,
+                };
+                let mut weights = vec![0.0; n * n];
+                Clipper::default().accumulate(&polygon, &grid, 1.0, &mut weights);
+                Kernel::Full {
+                    size: n,
+                    weights: normalised(weights),
+                }
+            }
+        }
+    }
+}
+
+fn normalised(mut w: Vec<f64>) -> Vec<f64> {
+    let total: f64 = w.iter().sum();
+    for v in &mut w {
+        *v /= total;
+    }
+    w
+}
+
+/// A PSF on the sub-cell lattice, symmetric about its centre.
+pub(super) enum Kernel {
+    /// The same 1-D weights along x and y.
+    Separable(Vec<f64>),
+    /// `size × size` weights, row-major.
+    Full { size: usize, weights: Vec<f64> },
+}
+
+impl Kernel {
+    /// Sub-cells the kernel reaches from its centre.
+    pub(super) fn reach(&self) -> usize {
+        match self {
+            Kernel::Separable(w) => w.len() / 2,
+            Kernel::Full { size, .. } => size / 2,
+        }
+    }
+
+    /// "Valid" convolution: an `nx × ny` input gives `(nx − 2r) × (ny − 2r)` outputs, every one
+    /// with its whole kernel inside the input (r = `reach`). The kernels are symmetric, so
+    /// correlation and convolution are the same.
+    pub(super) fn apply(&self, input: &[f64], nx: usize, ny: usize) -> Vec<f64> {
+        let r = self.reach();
+        let (ox, oy) = (nx - 2 * r, ny - 2 * r);
+        match self {
+            Kernel::Separable(w) if w.len() == 1 => input.to_vec(),
+            Kernel::Separable(w) => {
+                let mut rows = vec![0.0; ny * ox];
+                rows.par_chunks_mut(ox).enumerate().for_each(|(j, out)| {
+                    let line = &input[j * nx..(j + 1) * nx];
+                    for (i, o) in out.iter_mut().enumerate() {
+                        *o = w
+                            .iter()
+                            .zip(&line[i..i + w.len()])
+                            .map(|(a, b)| a * b)
+                            .sum();
+                    }
+                });
+                let mut out = vec![0.0; oy * ox];
+                out.par_chunks_mut(ox).enumerate().for_each(|(j, line)| {
+                    for (k, wk) in w.iter().enumerate() {
+                        let src = &rows[(j + k) * ox..(j + k + 1) * ox];
+                        for (o, s) in line.iter_mut().zip(src) {
+                            *o += wk * s;
+                        }
+                    }
+                });
+                out
+            }
+            Kernel::Full { size, weights } => {
+                let taps: Vec<(usize, usize, f64)> = weights
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, w)| **w != 0.0)
+                    .map(|(k, &w)| (k % size, k / size, w))
+                    .collect();
+                let mut out = vec![0.0; oy * ox];
+                out.par_chunks_mut(ox).enumerate().for_each(|(j, line)| {
+                    for &(a, b, w) in &taps {
+                        let src = &input[(j + b) * nx + a..(j + b) * nx + a + ox];
+                        for (o, s) in line.iter_mut().zip(src) {
+                            *o += w * s;
+                        }
+                    }
+                });
+                out
+            }
+        }
+    }
+}
