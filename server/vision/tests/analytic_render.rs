@@ -10,10 +10,8 @@ use digsight_vision::render::analytic::{
 };
 use digsight_vision::render::placement::turned;
 use digsight_vision::render::{RenderSettings, Scene, render};
-use digsight_vision::{
-    CameraModel, Detector, DetectorSettings, Distortion, RefineSettings, TagFamily, refine_corners,
-};
-use nalgebra::{Point2, Point3, Vector2};
+use digsight_vision::{CameraModel, Distortion};
+use nalgebra::{Point2, Point3};
 
 fn quad(points: [(f64, f64); 4]) -> Vec<Point2<f64>> {
     points.iter().map(|&(x, y)| Point2::new(x, y)).collect()
@@ -296,4 +294,261 @@ fn an_edge_placed_at_a_sub_pixel_position_is_found_there() {
             assert!((found_v - v).abs() < 1e-9, "{psf:?}: v {found_v} vs {v}");
         }
     }
+}
+
+fn normal_cdf(t: f64) -> f64 {
+    0.5 * libm::erfc(-t / std::f64::consts::SQRT_2)
+}
+
+/// ∫ₐᵇ f by Simpson's rule on 4000 intervals (f smooth on each pixel but for a kink or two: the
+/// rule's error there is ~1e-10, far below what is measured).
+fn integrate(f: impl Fn(f64) -> f64, a: f64, b: f64) -> f64 {
+    let n = 4000;
+    let h = (b - a) / n as f64;
+    let mut sum = f(a) + f(b);
+    for k in 1..n {
+        sum += f(a + k as f64 * h) * if k % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    sum * h / 3.0
+}
+
+/// The fraction of a pixel centred at `x` (edge at 0, black for x > 0) that is black after the
+/// PSF: the closed-form edge-spread function integrated over the pixel.
+fn exact_blackness(psf: Psf, x: f64) -> f64 {
+    match psf {
+        Psf::None => (x + 0.5).clamp(0.0, 1.0),
+        Psf::Gaussian { sigma_px: s } => {
+            // ∫Φ(t/σ)dt = σ·(τΦ(τ) + φ(τ)), τ = t/σ.
+            let g = |t: f64| {
+                let tau = t / s;
+                s * (tau * normal_cdf(tau)
+                    + (-0.5 * tau * tau).exp() / (2.0 * std::f64::consts::PI).sqrt())
+            };
+            g(x + 0.5) - g(x - 0.5)
+        }
+        Psf::Disk { radius_px: r } => integrate(
+            |t| {
+                let tau = (t / r).clamp(-1.0, 1.0);
+                0.5 + (tau * (1.0 - tau * tau).sqrt() + tau.asin()) / std::f64::consts::PI
+            },
+            x - 0.5,
+            x + 0.5,
+        ),
+        Psf::Box { width_px: w } => {
+            integrate(|t| ((t + 0.5 * w) / w).clamp(0.0, 1.0), x - 0.5, x + 0.5)
+        }
+    }
+}
+
+/// The PSF stage against closed-form edge profiles: a straight edge at a sub-pixel position,
+/// blurred, pixel-integrated. The lattice quadrature's error falls as 1/s² (s sub-cells per
+/// pixel); the defaults' errors are bounded here.
+#[test]
+fn blurred_edges_match_their_closed_form_profiles() {
+    let scene = board_ahead(tag36h11(0, 0.46), 5.0, 0.0);
+    let base = AnalyticSettings::default();
+    let (white, black) = (base.white_reflectance, base.black_reflectance);
+    let psfs = [
+        Psf::None,
+        Psf::Gaussian { sigma_px: 0.4 },
+        Psf::Gaussian { sigma_px: 1.0 },
+        Psf::Gaussian { sigma_px: 2.0 },
+        Psf::Disk { radius_px: 0.8 },
+        Psf::Disk { radius_px: 2.0 },
+        Psf::Disk { radius_px: 4.0 },
+        Psf::Box { width_px: 1.5 },
+    ];
+    println!("worst |rendered − closed form| over the edge profile, fraction of the contrast");
+    for psf in psfs {
+        let mut line = format!("{psf:?}:");
+        for s in [2, 4, 8] {
+            let mut worst: f64 = 0.0;
+            for e in [100.25, 100.0, 100.6] {
+                let camera = edge_camera(e, 300.0);
+                let settings = AnalyticSettings {
+                    psf,
+                    psf_subcells: s,
+                    ..base.clone()
+                };
+                let r =
+                    analytic::render_linear(&camera, &camera_pose(), &scene, &settings).unwrap();
+                let values = row(&r, 380);
+                for u in (e - 9.0) as usize..=(e + 9.0) as usize {
+                    let got = (white - values[u]) / (white - black);
+                    worst = worst.max((got - exact_blackness(psf, u as f64 - e)).abs());
+                }
+            }
+            line += &format!("  s={s}: {worst:.1e}");
+            let bound = match (psf, s) {
+                (Psf::None, _) => 1e-12,
+                (_, 8) => 2e-3,
+                (_, 4) => 6e-3,
+                _ => 3e-2,
+            };
+            assert!(worst < bound, "{psf:?} s={s}: {worst}");
+        }
+        println!("{line}");
+    }
+}
+
+/// With lens distortion a cell's edge is a curve; the polygons follow it within
+/// CHORD_TOLERANCE_PX, checked by sampling the curve densely and measuring its distance to the
+/// polygons' segments.
+#[test]
+fn distorted_edges_stay_within_the_chord_tolerance() {
+    let strong = paper_camera().with_distortion(Distortion {
+        k1: -0.30,
+        k2: 0.10,
+        p1: 0.002,
+        p2: -0.0015,
+        k3: 0.01,
+    });
+    let mut scene = board_ahead(tag36h11(4, 0.46), 3.0, 0.4);
+    scene.markers[0].pose.translation.vector.x += 1.2;
+    scene.markers[0].pose.translation.vector.z -= 0.6;
+    let settings = AnalyticSettings::default();
+    let pinhole =
+        analytic::scene_polygons(&paper_camera(), &camera_pose(), &scene, &settings).unwrap();
+    assert_eq!(
+        (
+            pinhole[0].cell_subdivisions[0],
+            pinhole[0].plate_subdivisions
+        ),
+        (1, 1)
+    );
+    let polys = analytic::scene_polygons(&strong, &camera_pose(), &scene, &settings).unwrap();
+    let b = &polys[0];
+    let t_camera_marker = camera_pose().inverse() * scene.markers[0].pose;
+    let board = &scene.markers[0].board;
+    let corners = board.corners_of(4).unwrap();
+    let distance_to = |p: Point2<f64>, shapes: &[Vec<Point2<f64>>]| -> f64 {
+        let mut best = f64::INFINITY;
+        for poly in shapes {
+            for k in 0..poly.len() {
+                let (a, c) = (poly[k], poly[(k + 1) % poly.len()]);
+                let d = c - a;
+                let t = ((p - a).dot(&d) / d.norm_squared()).clamp(0.0, 1.0);
+                best = best.min((p - (a + t * d)).norm());
+            }
+        }
+        best
+    };
+    let curve_error = |ends: [Point3<f64>; 4], shapes: &[Vec<Point2<f64>>]| -> f64 {
+        let mut worst: f64 = 0.0;
+        for k in 0..4 {
+            let (a, c) = (ends[k], ends[(k + 1) % 4]);
+            for i in 0..=1500 {
+                let m = a + (c - a) * (i as f64 / 1500.0);
+                let p = strong.project(&(t_camera_marker * m)).unwrap();
+                worst = worst.max(distance_to(p, shapes));
+            }
+        }
+        worst
+    };
+    let black = curve_error(corners, &b.black_cells);
+    let (hx, hy) = board.half_extent();
+    let cell = board.tag_size / 8.0;
+    let (px, py) = (hx + cell, hy + cell);
+    let plate_ends =
+        [(-px, -py), (px, -py), (px, py), (-px, py)].map(|(x, y)| Point3::new(x, y, 0.0));
+    let plate = curve_error(plate_ends, std::slice::from_ref(&b.plate));
+    println!(
+        "strong distortion: {} parts per cell edge, {} per plate edge; worst distance of the true \
+         edge from the polygons: black square {black:.2e} px, plate {plate:.2e} px",
+        b.cell_subdivisions[0], b.plate_subdivisions
+    );
+    assert!(b.cell_subdivisions[0] > 1 && b.plate_subdivisions > 1);
+    assert!(black <= CHORD_TOLERANCE_PX && plate <= CHORD_TOLERANCE_PX);
+    // The bound is not loose by orders of magnitude: the worst chord uses a good part of it.
+    assert!(plate > 0.05 * CHORD_TOLERANCE_PX);
+}
+
+#[test]
+fn the_sensor_applies_gamma_and_seeded_noise() {
+    let flat = LinearRender {
+        width: 200,
+        height: 100,
+        signal: vec![0.5; 200 * 100],
+        truth: Vec::new(),
+    };
+    let gamma = AnalyticSettings {
+        gamma: 2.2,
+        ..AnalyticSettings::default()
+    };
+    let r = analytic::expose(&flat, &gamma).unwrap();
+    let expected = (255.0 * 0.5f64.powf(1.0 / 2.2)).round() as u8;
+    assert!(r.image.as_raw().iter().all(|&v| v == expected));
+    let noisy = |seed| AnalyticSettings {
+        noise_grey_levels: 2.0,
+        seed,
+        ..AnalyticSettings::default()
+    };
+    let a = analytic::expose(&flat, &noisy(5)).unwrap().image;
+    let b = analytic::expose(&flat, &noisy(5)).unwrap().image;
+    let c = analytic::expose(&flat, &noisy(6)).unwrap().image;
+    assert_eq!(a, b, "same seed, same noise");
+    assert_ne!(a, c);
+    let values: Vec<f64> = a.as_raw().iter().map(|&v| v as f64).collect();
+    let mean = values.iter().sum::<f64>() / values.len() as f64;
+    let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / values.len() as f64).sqrt();
+    // 20 000 samples: the mean within 0.05 of 127.5, σ (with rounding's 1/12) within 3 %.
+    assert!((mean - 127.5).abs() < 0.05, "{mean}");
+    assert!((sd - (4.0f64 + 1.0 / 12.0).sqrt()).abs() < 0.06, "{sd}");
+}
+
+#[test]
+fn bad_settings_and_scenes_are_refused_with_a_reason() {
+    let camera = paper_camera();
+    let scene = board_ahead(tag36h11(0, 0.46), 5.0, 0.0);
+    let bad = |settings: AnalyticSettings| {
+        analytic::render(&camera, &camera_pose(), &scene, &settings).unwrap_err()
+    };
+    let field = |e: analytic::AnalyticError| match e {
+        analytic::AnalyticError::Setting { field, .. } => field,
+        other => panic!("{other}"),
+    };
+    assert_eq!(
+        field(bad(AnalyticSettings {
+            psf: Psf::Gaussian { sigma_px: -1.0 },
+            ..AnalyticSettings::default()
+        })),
+        "psf"
+    );
+    assert_eq!(
+        field(bad(AnalyticSettings {
+            psf_subcells: 0,
+            ..AnalyticSettings::default()
+        })),
+        "psf_subcells"
+    );
+    assert_eq!(
+        field(bad(AnalyticSettings {
+            noise_grey_levels: f64::NAN,
+            ..AnalyticSettings::default()
+        })),
+        "noise_grey_levels"
+    );
+    // A board beside the camera reaching behind it.
+    let mut straddling = board_ahead(tag36h11(0, 3.0), 0.5, 1.5);
+    straddling.markers[0].pose.translation.vector.y = 0.0;
+    assert!(matches!(
+        analytic::render(
+            &camera,
+            &camera_pose(),
+            &straddling,
+            &AnalyticSettings::default()
+        ),
+        Err(analytic::AnalyticError::StraddlesCamera { index: 0 })
+    ));
+    // Wholly behind: nothing drawn, the truth says it is out of view.
+    let behind = board_ahead(tag36h11(0, 0.46), -5.0, 0.0);
+    let r = analytic::render(
+        &camera,
+        &camera_pose(),
+        &behind,
+        &AnalyticSettings::default(),
+    )
+    .unwrap();
+    assert!(r.image.as_raw().iter().all(|&v| v == 89), "background only");
+    assert!(!r.truth[0].in_view);
 }

@@ -53,7 +53,6 @@ use super::{Rendered, Scene, TruthTag};
 use crate::camera::{CameraError, CameraModel, MIN_DEPTH};
 use crate::family::UnknownTag;
 use crate::marker::MarkerError;
-use polygon::Clipper;
 
 /// Largest distance (pixels) between a distorted cell edge and the straight segments that stand
 /// in for it.
@@ -286,13 +285,12 @@ pub fn render_linear(
     let mut light = vec![settings.background_reflectance; cells];
     let mut plate = vec![0.0; cells];
     let mut black = vec![0.0; cells];
-    let mut clipper = Clipper::default();
     for board in &boards {
         plate.fill(0.0);
         black.fill(0.0);
-        clipper.accumulate(&board.plate, &grid, 1.0, &mut plate);
+        polygon::accumulate(&board.plate, &grid, 1.0, &mut plate);
         for cell in &board.black_cells {
-            clipper.accumulate(cell, &grid, 1.0, &mut black);
+            polygon::accumulate(cell, &grid, 1.0, &mut black);
         }
         let face = if board.front_facing {
             settings.white_reflectance

@@ -8,6 +8,7 @@
 //! (which would cost ~1e-10 of a pixel's area to cancellation at u ≈ 1000).
 
 use nalgebra::Point2;
+use rayon::prelude::*;
 
 type Xy = [f64; 2];
 
@@ -99,65 +100,57 @@ impl Grid {
     }
 }
 
-/// Scratch buffers for [`accumulate`], kept between polygons to avoid allocating per cell.
+/// Scratch buffers of one row's clipping, kept between cells to avoid allocating per cell.
 #[derive(Default)]
-pub struct Clipper {
-    subject: Vec<Xy>,
+struct Scratch {
     slab_a: Vec<Xy>,
     slab: Vec<Xy>,
     piece_a: Vec<Xy>,
     piece: Vec<Xy>,
 }
 
-impl Clipper {
-    /// Adds `weight × (fraction of each cell's area the polygon covers)` to `buf` (row-major,
-    /// `grid.nx × grid.ny`). Either orientation of the polygon counts as positive cover.
-    pub fn accumulate(
-        &mut self,
-        polygon: &[Point2<f64>],
-        grid: &Grid,
-        weight: f64,
-        buf: &mut [f64],
-    ) {
-        if polygon.len() < 3 {
-            return;
-        }
-        self.subject.clear();
-        self.subject.extend(polygon.iter().map(|p| [p.x, p.y]));
-        let orientation = shoelace(&self.subject, self.subject[0]).signum();
-        if orientation == 0.0 {
-            return;
-        }
-        let (lo, hi) = bounds(&self.subject);
-        let h = grid.cell;
-        let Some((j0, j1)) = Grid::span(grid.y0, h, grid.ny, lo[1], hi[1]) else {
-            return;
-        };
-        let scale = orientation * weight / (h * h);
-        for j in j0..j1 {
-            let y_lo = grid.y0 + j as f64 * h;
+/// Adds `weight × (fraction of each cell's area the polygon covers)` to `buf` (row-major,
+/// `grid.nx × grid.ny`). Either orientation of the polygon counts as positive cover. Rows are
+/// independent, so they are clipped in parallel.
+pub fn accumulate(polygon: &[Point2<f64>], grid: &Grid, weight: f64, buf: &mut [f64]) {
+    if polygon.len() < 3 {
+        return;
+    }
+    let subject: Vec<Xy> = polygon.iter().map(|p| [p.x, p.y]).collect();
+    let orientation = shoelace(&subject, subject[0]).signum();
+    if orientation == 0.0 {
+        return;
+    }
+    let (lo, hi) = bounds(&subject);
+    let h = grid.cell;
+    let Some((j0, j1)) = Grid::span(grid.y0, h, grid.ny, lo[1], hi[1]) else {
+        return;
+    };
+    let scale = orientation * weight / (h * h);
+    buf[j0 * grid.nx..j1 * grid.nx]
+        .par_chunks_mut(grid.nx)
+        .enumerate()
+        .for_each_init(Scratch::default, |s, (dj, row)| {
+            let y_lo = grid.y0 + (j0 + dj) as f64 * h;
             let y_hi = y_lo + h;
-            clip_axis(&self.subject, 1, y_lo, true, &mut self.slab_a);
-            clip_axis(&self.slab_a, 1, y_hi, false, &mut self.slab);
-            if self.slab.len() < 3 {
-                continue;
+            clip_axis(&subject, 1, y_lo, true, &mut s.slab_a);
+            clip_axis(&s.slab_a, 1, y_hi, false, &mut s.slab);
+            if s.slab.len() < 3 {
+                return;
             }
-            let (slo, shi) = bounds(&self.slab);
+            let (slo, shi) = bounds(&s.slab);
             let Some((i0, i1)) = Grid::span(grid.x0, h, grid.nx, slo[0], shi[0]) else {
-                continue;
+                return;
             };
-            let row = &mut buf[j * grid.nx..(j + 1) * grid.nx];
             let y_mid = y_lo + 0.5 * h;
             for (i, value) in row.iter_mut().enumerate().take(i1).skip(i0) {
                 let x_lo = grid.x0 + i as f64 * h;
                 let x_hi = x_lo + h;
-                clip_axis(&self.slab, 0, x_lo, true, &mut self.piece_a);
-                clip_axis(&self.piece_a, 0, x_hi, false, &mut self.piece);
-                let area = shoelace(&self.piece, [x_lo + 0.5 * h, y_mid]);
-                *value += scale * area;
+                clip_axis(&s.slab, 0, x_lo, true, &mut s.piece_a);
+                clip_axis(&s.piece_a, 0, x_hi, false, &mut s.piece);
+                *value += scale * shoelace(&s.piece, [x_lo + 0.5 * h, y_mid]);
             }
-        }
-    }
+        });
 }
 
 fn bounds(pts: &[Xy]) -> (Xy, Xy) {
@@ -182,7 +175,7 @@ pub fn pixel_coverage(polygon: &[Point2<f64>], u: i64, v: i64) -> f64 {
         ny: 1,
     };
     let mut buf = [0.0];
-    Clipper::default().accumulate(polygon, &grid, 1.0, &mut buf);
+    accumulate(polygon, &grid, 1.0, &mut buf);
     buf[0]
 }
 

@@ -13,7 +13,7 @@
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::polygon::{Clipper, Grid};
+use super::polygon::{Grid, accumulate};
 use nalgebra::Point2;
 
 /// The optics' blur. Radii and widths are in pixels.
@@ -102,7 +102,7 @@ impl Psf {
                     ny: n,
                 };
                 let mut weights = vec![0.0; n * n];
-                Clipper::default().accumulate(&polygon, &grid, 1.0, &mut weights);
+                accumulate(&polygon, &grid, 1.0, &mut weights);
                 Kernel::Full {
                     size: n,
                     weights: normalised(weights),
@@ -169,18 +169,33 @@ impl Kernel {
                 out
             }
             Kernel::Full { size, weights } => {
-                let taps: Vec<(usize, usize, f64)> = weights
-                    .iter()
+                let rows = kernel_rows(*size, weights);
+                // Prefix sums along x: a run of equal weights costs one difference.
+                let mut prefix = vec![0.0; ny * (nx + 1)];
+                prefix
+                    .par_chunks_mut(nx + 1)
                     .enumerate()
-                    .filter(|(_, w)| **w != 0.0)
-                    .map(|(k, &w)| (k % size, k / size, w))
-                    .collect();
+                    .for_each(|(j, p)| {
+                        let mut acc = 0.0;
+                        for (i, v) in input[j * nx..(j + 1) * nx].iter().enumerate() {
+                            acc += v;
+                            p[i + 1] = acc;
+                        }
+                    });
                 let mut out = vec![0.0; oy * ox];
                 out.par_chunks_mut(ox).enumerate().for_each(|(j, line)| {
-                    for &(a, b, w) in &taps {
-                        let src = &input[(j + b) * nx + a..(j + b) * nx + a + ox];
-                        for (o, s) in line.iter_mut().zip(src) {
-                            *o += w * s;
+                    for row in &rows {
+                        let src = &input[(j + row.b) * nx..(j + row.b + 1) * nx];
+                        let p = &prefix[(j + row.b) * (nx + 1)..(j + row.b + 1) * (nx + 1)];
+                        for (i, o) in line.iter_mut().enumerate() {
+                            let mut acc = 0.0;
+                            if let Some((a0, a1, w)) = row.run {
+                                acc += w * (p[i + a1] - p[i + a0]);
+                            }
+                            for &(a, w) in &row.partial {
+                                acc += w * src[i + a];
+                            }
+                            *o += acc;
                         }
                     }
                 });
@@ -188,4 +203,33 @@ impl Kernel {
             }
         }
     }
+}
+
+/// One row of a 2-D kernel: the run of cells wholly inside the disk (columns `a0..a1`, one
+/// weight) and the cut cells at its ends.
+struct KernelRow {
+    b: usize,
+    run: Option<(usize, usize, f64)>,
+    partial: Vec<(usize, f64)>,
+}
+
+fn kernel_rows(size: usize, weights: &[f64]) -> Vec<KernelRow> {
+    let full = weights.iter().cloned().fold(0.0, f64::max);
+    let is_full = |w: f64| (w - full).abs() <= 1e-12 * full;
+    (0..size)
+        .filter_map(|b| {
+            let line = &weights[b * size..(b + 1) * size];
+            let inside: Vec<usize> = (0..size).filter(|&a| is_full(line[a])).collect();
+            // The disk is convex: its whole cells in a row are contiguous.
+            let run = match (inside.first(), inside.last()) {
+                (Some(&a0), Some(&a1)) => Some((a0, a1 + 1, full)),
+                _ => None,
+            };
+            let partial: Vec<(usize, f64)> = (0..size)
+                .filter(|&a| line[a] != 0.0 && !run.is_some_and(|(a0, a1, _)| a >= a0 && a < a1))
+                .map(|a| (a, line[a]))
+                .collect();
+            (run.is_some() || !partial.is_empty()).then_some(KernelRow { b, run, partial })
+        })
+        .collect()
 }
