@@ -194,7 +194,33 @@ fn the_two_renderers_agree_but_for_supersampling_error() {
     let mut off_axis = board_ahead(tag36h11(4, 0.46), 4.0, 0.4);
     off_axis.markers[0].pose.translation.vector.x += 1.3;
     off_axis.markers[0].pose.translation.vector.z -= 0.8;
+    // Two boards, the nearer hiding part of the farther: compositing by coverage is exact but
+    // in the few pixels where both boards' edges cross.
+    let mut overlapping = board_ahead(tag36h11(5, 0.46), 6.0, 0.2);
+    let mut near = board_ahead(tag36h11(6, 0.3), 4.0, -0.3);
+    near.markers[0].pose.translation.vector.x += 0.2;
+    near.markers[0].pose.translation.vector.z += 0.1;
+    overlapping.markers.push(near.markers.remove(0));
+    let plates = analytic::scene_polygons(
+        &paper_camera(),
+        &camera_pose(),
+        &overlapping,
+        &AnalyticSettings::default(),
+    )
+    .unwrap();
+    let u_range = |k: usize| {
+        let us = plates[k].plate.iter().map(|p| p.x);
+        (
+            us.clone().fold(f64::INFINITY, f64::min),
+            us.fold(f64::NEG_INFINITY, f64::max),
+        )
+    };
+    assert!(
+        u_range(1).0 < u_range(0).1 && u_range(1).1 > u_range(0).1,
+        "they overlap"
+    );
     let cases = [
+        ("two boards, overlapping", paper_camera(), overlapping),
         (
             "pinhole, 4 m, yaw 0.5",
             paper_camera(),
@@ -373,8 +399,9 @@ fn blurred_edges_match_their_closed_form_profiles() {
                 let r =
                     analytic::render_linear(&camera, &camera_pose(), &scene, &settings).unwrap();
                 let values = row(&r, 380);
-                for u in (e - 9.0) as usize..=(e + 9.0) as usize {
-                    let got = (white - values[u]) / (white - black);
+                let from = (e - 9.0) as usize;
+                for (u, value) in values.iter().enumerate().skip(from).take(19) {
+                    let got = (white - value) / (white - black);
                     worst = worst.max((got - exact_blackness(psf, u as f64 - e)).abs());
                 }
             }

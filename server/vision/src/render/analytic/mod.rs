@@ -24,8 +24,12 @@
 //! 3. **Optics.** With a PSF the coverage is computed on `psf_subcells`² exact sub-cells per pixel,
 //!    convolved with the PSF's integral over each sub-cell, and summed back to pixels (see `psf`):
 //!    a lattice quadrature of the pixel-integrated, blurred scene. The sum of light is kept
-//!    exactly, and an edge's centroid exactly (symmetric kernels); the profile's shape error is
-//!    second order in 1/`psf_subcells`, measured against closed-form edge profiles in the tests.
+//!    exactly, and an edge's centroid exactly (symmetric kernels; an edge's position from the
+//!    sum of a row's coverage comes back to 1e-9 px with or without blur); the profile's shape
+//!    error is second order in 1/`psf_subcells`. Measured against closed-form edge profiles
+//!    (`tests/analytic_render.rs`), at the default 8 sub-cells it is at most 6e-4 of the
+//!    contrast for Gaussian σ ≥ 0.4 px and disks r ≥ 0.8 px, 8e-4 for a 1.5 px box (0.15–0.2
+//!    grey levels at full contrast); at 4 sub-cells 5e-3, at 2 about 2e-2.
 //! 4. **Sensor.** `255·signal^(1/gamma)`, plus Gaussian noise of σ `noise_grey_levels` (seeded),
 //!    rounded to 8 bits.
 //!

@@ -34,7 +34,7 @@ pub enum Psf {
 /// Mass beyond ±5σ of a Gaussian, 5.7e-7, is cut and the kernel renormalised.
 const GAUSSIAN_REACH_SIGMAS: f64 = 5.0;
 /// Vertices of the polygon that stands in for the disk: an equal-area 720-gon is within
-/// 1.3e-5·r of the circle everywhere.
+/// 6.4e-6·r of the circle everywhere (its vertices π²/3N² outside, its edges π²/6N² inside).
 const DISK_VERTICES: usize = 720;
 
 impl Psf {
