@@ -107,6 +107,8 @@ struct Scratch {
     slab: Vec<Xy>,
     piece_a: Vec<Xy>,
     piece: Vec<Xy>,
+    /// Cells of the row an edge passes through.
+    partial: Vec<bool>,
 }
 
 /// Adds `weight × (fraction of each cell's area the polygon covers)` to `buf` (row-major,
@@ -143,12 +145,41 @@ pub fn accumulate(polygon: &[Point2<f64>], grid: &Grid, weight: f64, buf: &mut [
                 return;
             };
             let y_mid = y_lo + 0.5 * h;
+            // Cells no edge of the slab passes through (other than its top and bottom, which are
+            // the row's own) are wholly inside or wholly outside: one clip settles a whole run of
+            // them. The margin keeps a cell from being skipped by rounding at its border.
+            s.partial.clear();
+            s.partial.resize(i1 - i0, false);
+            let n = s.slab.len();
+            for k in 0..n {
+                let (p, q) = (s.slab[k], s.slab[(k + 1) % n]);
+                let on_band = (p[1] == y_lo && q[1] == y_lo) || (p[1] == y_hi && q[1] == y_hi);
+                if on_band {
+                    continue;
+                }
+                let a = ((p[0].min(q[0]) - grid.x0) / h - 1e-9).floor();
+                let b = ((p[0].max(q[0]) - grid.x0) / h + 1e-9).floor();
+                let a = a.max(i0 as f64) as usize;
+                let b = b.min((i1 - 1) as f64);
+                if b >= a as f64 {
+                    s.partial[a - i0..=b as usize - i0].fill(true);
+                }
+            }
+            let mut run: Option<f64> = None;
             for (i, value) in row.iter_mut().enumerate().take(i1).skip(i0) {
-                let x_lo = grid.x0 + i as f64 * h;
-                let x_hi = x_lo + h;
-                clip_axis(&s.slab, 0, x_lo, true, &mut s.piece_a);
-                clip_axis(&s.piece_a, 0, x_hi, false, &mut s.piece);
-                *value += scale * shoelace(&s.piece, [x_lo + 0.5 * h, y_mid]);
+                let cover = |s: &mut Scratch| {
+                    let x_lo = grid.x0 + i as f64 * h;
+                    let x_hi = x_lo + h;
+                    clip_axis(&s.slab, 0, x_lo, true, &mut s.piece_a);
+                    clip_axis(&s.piece_a, 0, x_hi, false, &mut s.piece);
+                    scale * shoelace(&s.piece, [x_lo + 0.5 * h, y_mid])
+                };
+                *value += if s.partial[i - i0] {
+                    run = None;
+                    cover(s)
+                } else {
+                    *run.get_or_insert_with(|| cover(s))
+                };
             }
         });
 }
