@@ -97,7 +97,7 @@ fn a_rendered_tags_black_adds_up_to_its_polygons() {
         ] {
             let settings = AnalyticSettings {
                 psf,
-                psf_subcells: 4,
+                psf_subcells: Some(4),
                 ..black_only()
             };
             let r = analytic::render_linear(&camera, &camera_pose(), &scene, &settings).unwrap();
@@ -301,7 +301,7 @@ fn an_edge_placed_at_a_sub_pixel_position_is_found_there() {
         ] {
             let settings = AnalyticSettings {
                 psf,
-                psf_subcells: 4,
+                psf_subcells: Some(4),
                 ..base.clone()
             };
             let r = analytic::render_linear(&camera, &camera_pose(), &scene, &settings).unwrap();
@@ -387,7 +387,7 @@ fn blurred_edges_match_their_closed_form_profiles() {
     println!("worst |rendered − closed form| over the edge profile, fraction of the contrast");
     for psf in psfs {
         let mut line = format!("{psf:?}:");
-        for s in [2, 4, 8] {
+        for s in [Some(2), Some(4), Some(8), None] {
             let mut worst: f64 = 0.0;
             for e in [100.25, 100.0, 100.6] {
                 let camera = edge_camera(e, 300.0);
@@ -405,14 +405,17 @@ fn blurred_edges_match_their_closed_form_profiles() {
                     worst = worst.max((got - exact_blackness(psf, u as f64 - e)).abs());
                 }
             }
-            line += &format!("  s={s}: {worst:.1e}");
+            line += &match s {
+                Some(s) => format!("  s={s}: {worst:.1e}"),
+                None => format!("  default ({}): {worst:.1e}", psf.default_subcells()),
+            };
             let bound = match (psf, s) {
                 (Psf::None, _) => 1e-12,
-                (_, 8) => 2e-3,
-                (_, 4) => 6e-3,
+                (_, Some(8) | None) => 1e-3,
+                (_, Some(4)) => 6e-3,
                 _ => 3e-2,
             };
-            assert!(worst < bound, "{psf:?} s={s}: {worst}");
+            assert!(worst < bound, "{psf:?} s={s:?}: {worst}");
         }
         println!("{line}");
     }
@@ -543,7 +546,7 @@ fn bad_settings_and_scenes_are_refused_with_a_reason() {
     );
     assert_eq!(
         field(bad(AnalyticSettings {
-            psf_subcells: 0,
+            psf_subcells: Some(0),
             ..AnalyticSettings::default()
         })),
         "psf_subcells"

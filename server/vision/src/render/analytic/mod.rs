@@ -27,9 +27,11 @@
 //!    exactly, and an edge's centroid exactly (symmetric kernels; an edge's position from the
 //!    sum of a row's coverage comes back to 1e-9 px with or without blur); the profile's shape
 //!    error is second order in 1/`psf_subcells`. Measured against closed-form edge profiles
-//!    (`tests/analytic_render.rs`), at the default 8 sub-cells it is at most 6e-4 of the
-//!    contrast for Gaussian σ ≥ 0.4 px and disks r ≥ 0.8 px, 8e-4 for a 1.5 px box (0.15–0.2
-//!    grey levels at full contrast); at 4 sub-cells 5e-3, at 2 about 2e-2.
+//!    (`tests/analytic_render.rs`), at 8 sub-cells it is at most 6e-4 of the contrast for
+//!    Gaussian σ ≥ 0.4 px and disks r ≥ 0.8 px, 8e-4 for a 1.5 px box (0.15–0.2 grey levels at
+//!    full contrast); at 4 sub-cells 5e-3, at 2 about 2e-2. The default
+//!    ([`Psf::default_subcells`]: 8, or 4 once the blur's σ reaches 1.5 px, where 4 sub-cells
+//!    already meet 6e-4) holds 8e-4 everywhere measured.
 //! 4. **Sensor.** `255·signal^(1/gamma)`, plus Gaussian noise of σ `noise_grey_levels` (seeded),
 //!    rounded to 8 bits.
 //!
@@ -77,8 +79,9 @@ pub struct AnalyticSettings {
     /// Plate beyond the tags' bitmaps, in tag cells (0: only the bitmap's quiet zone).
     pub plate_margin_cells: f64,
     pub psf: Psf,
-    /// Sub-cells per pixel axis for the PSF's quadrature (1–16); unused without a PSF.
-    pub psf_subcells: u32,
+    /// Sub-cells per pixel axis for the PSF's quadrature (1–16); None chooses by the blur's size
+    /// ([`Psf::default_subcells`]). Unused without a PSF.
+    pub psf_subcells: Option<u32>,
     /// Display gamma: the 8-bit value is 255·signal^(1/gamma).
     pub gamma: f64,
     /// Sensor noise, σ in grey levels.
@@ -95,7 +98,7 @@ impl Default for AnalyticSettings {
             back_reflectance: 0.3,
             plate_margin_cells: 1.0,
             psf: Psf::None,
-            psf_subcells: 8,
+            psf_subcells: None,
             gamma: 1.0,
             noise_grey_levels: 0.0,
             seed: 0,
@@ -148,7 +151,7 @@ impl AnalyticSettings {
         if !self.psf.is_valid() {
             return bad("psf", "a finite, positive size");
         }
-        if !(1..=16).contains(&self.psf_subcells) {
+        if self.psf_subcells.is_some_and(|s| !(1..=16).contains(&s)) {
             return bad("psf_subcells", "1 to 16 per pixel axis");
         }
         if !(self.gamma.is_finite() && self.gamma > 0.0) {
@@ -247,7 +250,7 @@ pub fn render_linear(
     let (s, kernel) = match settings.psf {
         Psf::None => (1usize, Psf::None.kernel(1.0)),
         psf => {
-            let s = settings.psf_subcells as usize;
+            let s = settings.psf_subcells.unwrap_or(psf.default_subcells()) as usize;
             (s, psf.kernel(1.0 / s as f64))
         }
     };

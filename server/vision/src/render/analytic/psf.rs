@@ -49,6 +49,24 @@ impl Psf {
         }
     }
 
+    /// The standard deviation along one axis, pixels: σ for the Gaussian, r/2 for the disk,
+    /// w/√12 for the box.
+    pub fn sigma_px(&self) -> f64 {
+        match *self {
+            Psf::None => 0.0,
+            Psf::Gaussian { sigma_px } => sigma_px,
+            Psf::Disk { radius_px } => 0.5 * radius_px,
+            Psf::Box { width_px } => width_px / 12f64.sqrt(),
+        }
+    }
+
+    /// Sub-cells per pixel axis that keep the quadrature's profile error within 8e-4 of the
+    /// contrast (measured in `tests/analytic_render.rs`): the error falls with the blur, so a
+    /// wide PSF needs fewer, and costs a quarter as much at 4 as at 8.
+    pub fn default_subcells(&self) -> u32 {
+        if self.sigma_px() >= 1.5 { 4 } else { 8 }
+    }
+
     /// The kernel on a lattice of spacing `h` pixels.
     pub(super) fn kernel(&self, h: f64) -> Kernel {
         match *self {
