@@ -258,3 +258,40 @@ fn a_foreign_page_cannot_rebind_to_the_server_nor_open_its_stream() {
     let server = serve(dir.path(), true);
     browser_test("foreign.mjs", &server);
 }
+
+#[test]
+fn the_operators_tablet_gets_guidance_while_viewers_hold_every_place() {
+    use futures_util::StreamExt;
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let mut more = token_args(dir.path());
+    more.extend(["--max-stream-clients".into(), "2".into()]);
+    let server = serve_with(dir.path(), true, &more);
+    let addr = server.addr;
+    let viewer = |path: &str| {
+        let mut request = format!("ws://{addr}{path}").into_client_request().unwrap();
+        let bearer = format!("Bearer {VIEWER_TOKEN}").parse().unwrap();
+        request.headers_mut().insert("Authorization", bearer);
+        tokio_tungstenite::connect_async(request)
+    };
+    // Two viewers that read everything take both places, and hold them for the whole test.
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let _viewers: Vec<_> = (0..2)
+        .map(|_| {
+            let (mut ws, _) = runtime.block_on(viewer("/api/stream")).expect("a place");
+            runtime.spawn(async move { while let Some(Ok(_)) = ws.next().await {} })
+        })
+        .collect();
+    match runtime.block_on(viewer("/api/stream")) {
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => {
+            assert_eq!(r.status().as_u16(), 503, "a third viewer is refused")
+        }
+        other => panic!("a third viewer: {:?}", other.map(|_| ())),
+    }
+    browser_test_with(
+        "lockout.mjs",
+        &server,
+        &[("DIGSIGHT_TEST_OPERATOR_TOKEN", OPERATOR_TOKEN)],
+    );
+}
