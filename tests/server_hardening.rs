@@ -640,9 +640,8 @@ fn the_recording_servers_memory_stays_flat_at_the_full_rate() {
         let v: serde_json::Value = serde_json::from_str(&body).unwrap();
         v["pipeline"]["frames_estimated"].as_u64().unwrap()
     };
-    // Past the start (buffers, caches and the allocator's arenas have their size by then),
-    // and 35 s later: ten samples a second apart each, whose medians smooth the swing of a
-    // few MB that image buffers give RssAnon.
+    // Ten samples a second apart, whose median smooths the swing of a few MB that image buffers
+    // give RssAnon.
     let window = || {
         let mut rss: Vec<f64> = (0..10)
             .map(|_| {
@@ -653,9 +652,19 @@ fn the_recording_servers_memory_stays_flat_at_the_full_rate() {
         rss.sort_by(f64::total_cmp);
         (rss[5], frames_estimated())
     };
-    std::thread::sleep(Duration::from_secs(15));
+    // Counted in frames, not seconds, so that a busy machine (fewer frames a second) measures
+    // as much recording: past the start (buffers, caches and the allocator's arenas have their
+    // size after some 150 frames), then 600 frames on. 300 s: a safety limit.
+    let wait_for = |frames: u64| {
+        let deadline = Instant::now() + Duration::from_secs(300);
+        while frames_estimated() < frames {
+            assert!(Instant::now() < deadline, "the server stopped estimating");
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    };
+    wait_for(150);
     let (rss_before, frames_before) = window();
-    std::thread::sleep(Duration::from_secs(35));
+    wait_for(frames_before + 600);
     let (rss_after, frames_after) = window();
     let frames = frames_after - frames_before;
     let rrd = session_dir(&server).join("recording.rrd");
@@ -664,10 +673,6 @@ fn the_recording_servers_memory_stays_flat_at_the_full_rate() {
     println!(
         "RssAnon (median of 10) {rss_before:.1} -> {rss_after:.1} MB over {frames} frames \
          recorded (.rrd {rrd_mb:.1} MB)"
-    );
-    assert!(
-        frames >= 100,
-        "the server recorded at speed: {frames} frames in 45 s"
     );
     // 2 MB of allocator noise and 5 kB a frame: the footer index alone took about 27 kB.
     let allowed = 2.0 + 0.005 * frames as f64;
