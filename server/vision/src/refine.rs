@@ -47,6 +47,13 @@ pub struct RefineSettings {
     /// Without it, a far tag's fit claims some corner combinations to a hundredth of a pixel, and
     /// a 0.05 px bias in them fails every consistency check the estimator makes.
     pub bias_floor_px: f64,
+    /// Width of the white quiet zone around the black square, in tag cells, out to where the
+    /// background (whatever the tag is mounted on) begins. 1 is AprilTag's minimum and what the
+    /// usual field print and calibration board have; a site whose tags sit on wider white plates
+    /// may say so (1 + the plate's margin in cells). The edge model places the background's step
+    /// there, so it must not be set wider than the white really is; on a plate wider than it says,
+    /// the fitted background simply comes out white.
+    pub quiet_zone_cells: f64,
 }
 
 impl Default for RefineSettings {
@@ -57,6 +64,7 @@ impl Default for RefineSettings {
             max_shift_px: 3.0,
             covariance_scale: 1.0,
             bias_floor_px: 0.01,
+            quiet_zone_cells: 1.0,
         }
     }
 }
@@ -74,6 +82,8 @@ pub enum RefineError {
     Camera(usize),
     #[error("the family has no tag {0}")]
     UnknownTag(u32),
+    #[error("quiet_zone_cells must be a finite number > 0 (got {0})")]
+    QuietZone(f64),
 }
 
 /// What the fit found for one edge.
@@ -151,6 +161,16 @@ const MIN_CELL_PX: f64 = 2.5;
 const CORNER_CLEARANCE_CELLS: f64 = 0.9;
 /// Longest half-profile and most profiles per edge: enough for a near tag without wasting time.
 const MAX_REACH_PX: f64 = 12.0;
+/// Outwards the window reaches this far past the quiet zone's outer boundary (cells), so the
+/// background beyond it is seen, however far the blur spreads the step...
+const PAST_QUIET_ZONE_CELLS: f64 = 0.6;
+/// ...within this many pixels (the inner reach's limit, as far past the white as the inner reach
+/// is past the black ring's third of a cell)...
+const MAX_REACH_OUT_PX: f64 = 20.0;
+/// ...and models the outer step only if it sees at least this many pixels beyond it; otherwise
+/// the zone is wider than the window and the window stays inside the white, as far out as the
+/// inner one reaches in.
+const MIN_PAST_QUIET_ZONE_PX: f64 = 2.0;
 const MAX_PROFILES: usize = 120;
 const PROFILE_SPACING_PX: f64 = 1.5;
 const SAMPLE_STEP_PX: f64 = 1.0;
@@ -164,6 +184,10 @@ pub fn refine_corners(
     settings: &RefineSettings,
 ) -> Result<Refined, RefineError> {
     let family = detection.family;
+    let quiet_zone_cells = settings.quiet_zone_cells;
+    if !(quiet_zone_cells.is_finite() && quiet_zone_cells > 0.0) {
+        return Err(RefineError::QuietZone(quiet_zone_cells));
+    }
     if family.reversed_border() {
         return Err(RefineError::ReversedBorder(family));
     }
@@ -216,6 +240,7 @@ pub fn refine_corners(
             to_image: &to_image,
             edge: k,
             cells,
+            quiet_zone_cells,
         };
         let (edge, fit) = fit_edge(&sampler, &geometry, settings)
             .map_err(|reason| RefineError::Edge { edge: k, reason })?;
@@ -396,6 +421,8 @@ struct EdgeGeometry<'a> {
     to_image: &'a TagHomography,
     edge: usize,
     cells: usize,
+    /// Width of the white quiet zone outside the black square, cells.
+    quiet_zone_cells: f64,
 }
 
 impl EdgeGeometry<'_> {
@@ -438,6 +465,15 @@ impl EdgeGeometry<'_> {
         let u = self.to_image.edge_fraction(self, base);
         let inner = self.to_image.map(&self.tag_point(u, 1.0));
         (base - inner).dot(normal)
+    }
+
+    /// Width (pixels, across the edge) of the white quiet zone at the profile through `base`.
+    fn quiet_zone_width(&self, base: &Point2<f64>, normal: &Vector2<f64>) -> f64 {
+        let u = self.to_image.edge_fraction(self, base);
+        let outer = self
+            .to_image
+            .map(&self.tag_point(u, -self.quiet_zone_cells));
+        (outer - base).dot(normal)
     }
 }
 
@@ -516,8 +552,11 @@ struct Sample {
 }
 
 /// Parameters of the edge model, in order: edge offset e0 and its change along the edge e1,
-/// black level b0, b1, white level w0, w1, ln σ.
-type Params = SVector<f64, 7>;
+/// black level b0, b1, white level w0, w1, ln σ, background level g0, g1 (beyond the quiet zone).
+type Params = SVector<f64, NP>;
+const NP: usize = 9;
+/// The background level's parameters, pinned to the white level when the model has no outer step.
+const BACKGROUND: [usize; 2] = [7, 8];
 
 /// The standard normal's distribution and density at z, sharing one exponential. The
 /// distribution uses Abramowitz & Stegun 7.1.26 (|error| < 1.5e-7, a millionth of a grey level on
@@ -543,10 +582,22 @@ fn normal_cdf_pdf(z: f64) -> (f64, f64) {
 /// The blurred image of one straight stretch of the border, seen across it:
 ///
 /// I(τ, s) = B(τ) + (W(τ) − B(τ))·[Φ((s − e)/σ) + D(t)·(1 − Φ((s − e + c)/σ))]
+///         + (G(τ) − W(τ))·Φ((s − e − q)/σ)
 ///
-/// with B, W and e linear in τ, c the cell depth across the edge, and D(t) ∈ [0, 1] the inner
+/// with B, W, G and e linear in τ, c the cell depth across the edge, and D(t) ∈ [0, 1] the inner
 /// ring's white fraction at t along the edge, blurred along it by the same σ (a 2-D Gaussian blur
 /// of a product of a step across and a pattern along is the product of the two blurred).
+///
+/// The last term is the quiet zone's outer boundary, q (the zone's width, from the tag's geometry
+/// and `RefineSettings::quiet_zone_cells`) outside the black edge, with the background's level G
+/// beyond it. Why: the usual print has only AprilTag's one-cell white zone and is mounted on dark
+/// steel. With blur the background bleeds into the white samples the fit needs to see the white
+/// level, and a model that takes them for a flat plateau moves the edge outwards to explain the
+/// darker tail — every tag shrinks, 0.04 px at σ 1 px and 0.3 px at σ 2 px. Modelled, the
+/// background's step takes its own blur tail and the black edge is where it is. G is free (steel,
+/// clutter, or more white plate) and the window reaches past q so that G is always observed: on
+/// a wide white plate it simply comes out white. When the zone is wider than the window can
+/// reach there is no outer step to model, and G is pinned to W.
 struct EdgeModel<'a> {
     geometry: &'a EdgeGeometry<'a>,
     /// Position along the edge (pixels from its start) of each profile.
@@ -555,6 +606,10 @@ struct EdgeModel<'a> {
     profile_depth: Vec<f64>,
     /// Inner ring cell boundaries along the edge, pixels from its start.
     boundaries: Vec<f64>,
+    /// Width of the white quiet zone across the edge at each profile, pixels.
+    quiet_width: Vec<f64>,
+    /// Whether the window reaches past the quiet zone, so the model has its outer step.
+    outer: bool,
 }
 
 impl EdgeModel<'_> {
@@ -580,29 +635,66 @@ impl EdgeModel<'_> {
             .collect()
     }
 
-    fn eval(&self, p: &Params, sample: &Sample, inner: (f64, f64)) -> (f64, SVector<f64, 7>) {
+    fn eval(&self, p: &Params, sample: &Sample, inner: (f64, f64)) -> (f64, Params) {
         let tau = sample.tau;
         let e = p[0] + p[1] * tau;
         let black = p[2] + p[3] * tau;
-        let step = p[4] + p[5] * tau - black;
+        let white = p[4] + p[5] * tau;
+        let step = white - black;
         let sigma = p[6].exp();
         let (d, dd) = inner;
         let z1 = (sample.s - e) / sigma;
         let z2 = (sample.s - e + self.profile_depth[sample.profile]) / sigma;
         let ((c1, f1), (c2, f2)) = (normal_cdf_pdf(z1), normal_cdf_pdf(z2));
         let shape = c1 + d * (1.0 - c2);
-        let d_e = step * (-f1 + d * f2) / sigma;
-        let d_sigma = step * (-f1 * z1 + d * f2 * z2 + dd * (1.0 - c2));
-        let jac = SVector::<f64, 7>::from([
+        let mut d_e = step * (-f1 + d * f2) / sigma;
+        let mut d_sigma = step * (-f1 * z1 + d * f2 * z2 + dd * (1.0 - c2));
+        let mut value = black + step * shape;
+        let mut outer = 0.0;
+        if self.outer {
+            let z3 = (sample.s - e - self.quiet_width[sample.profile]) / sigma;
+            let (c3, f3) = normal_cdf_pdf(z3);
+            let rise = p[7] + p[8] * tau - white;
+            outer = c3;
+            value += rise * c3;
+            d_e -= rise * f3 / sigma;
+            d_sigma -= rise * f3 * z3;
+        }
+        let jac = Params::from([
             d_e,
             d_e * tau,
             1.0 - shape,
             (1.0 - shape) * tau,
-            shape,
-            shape * tau,
+            shape - outer,
+            (shape - outer) * tau,
             d_sigma,
+            outer,
+            outer * tau,
         ]);
-        (black + step * shape, jac)
+        (value, jac)
+    }
+
+    /// Parameters the fit estimates: all but the background's when there is no outer step.
+    fn free(&self) -> usize {
+        if self.outer {
+            NP
+        } else {
+            NP - BACKGROUND.len()
+        }
+    }
+
+    /// The normal equations' matrix with the pinned parameters made harmless: unit diagonal,
+    /// no coupling, so solving and inverting leave them where they are.
+    fn pin(&self, h: &mut SMatrix<f64, NP, NP>, grad: &mut Params) {
+        if self.outer {
+            return;
+        }
+        for k in BACKGROUND {
+            h.row_mut(k).fill(0.0);
+            h.column_mut(k).fill(0.0);
+            h[(k, k)] = 1.0;
+            grad[k] = 0.0;
+        }
     }
 
     fn cost(&self, samples: &[Sample], p: &Params) -> f64 {
@@ -627,9 +719,16 @@ fn fit_edge(
         normal = -normal;
     }
     // Inside: the black border ring and a third of the data ring beyond it, whose colours the
-    // model knows; outside: most of the white quiet zone.
+    // model knows; outside: the white quiet zone and some of the background beyond, or, when the
+    // zone is wider than the window, most of what the window can reach of the white.
     let reach_in = (1.35 * g.cell_across).min(MAX_REACH_PX);
-    let reach_out = (0.9 * g.cell_across).min(MAX_REACH_PX);
+    let quiet_px = g.quiet_zone_cells * g.cell_across;
+    let outer = quiet_px + MIN_PAST_QUIET_ZONE_PX <= MAX_REACH_OUT_PX;
+    let reach_out = if outer {
+        ((g.quiet_zone_cells + PAST_QUIET_ZONE_CELLS) * g.cell_across).min(MAX_REACH_OUT_PX)
+    } else {
+        (0.9 * quiet_px).min(MAX_REACH_PX)
+    };
     let clearance = CORNER_CLEARANCE_CELLS * g.cell_along;
     let usable = length - 2.0 * clearance;
     if usable <= 0.0 {
@@ -640,12 +739,14 @@ fn fit_edge(
     let mut expected = 0usize;
     let mut profile_t = Vec::with_capacity(profiles);
     let mut profile_depth = Vec::with_capacity(profiles);
+    let mut quiet_width = Vec::with_capacity(profiles);
     for i in 0..profiles {
         let t = clearance + usable * (i as f64 + 0.5) / profiles as f64;
         let tau = t / length - 0.5;
         let base = g.a + t * along;
         profile_t.push(t);
         profile_depth.push(g.ring_depth(&base, &normal));
+        quiet_width.push(g.quiet_zone_width(&base, &normal));
         let mut s = -reach_in;
         while s <= reach_out + 1e-9 {
             expected += 1;
@@ -670,8 +771,18 @@ fn fit_edge(
         profile_t,
         profile_depth,
         boundaries: g.inner_boundaries(&along),
+        quiet_width,
+        outer,
     };
-    let mut p = initial_guess(&samples, g.cell_across, reach_in, reach_out);
+    let background_from = outer.then_some(quiet_px + 0.3 * g.cell_across);
+    let white_out = (0.9 * quiet_px).min(reach_out);
+    let mut p = initial_guess(
+        &samples,
+        g.cell_across,
+        reach_in,
+        white_out,
+        background_from,
+    );
     // NaN levels (no samples on one side) fail this too.
     if (p[4] - p[2]).partial_cmp(&settings.min_contrast) != Some(std::cmp::Ordering::Greater) {
         return Err("no contrast across the edge");
@@ -680,19 +791,20 @@ fn fit_edge(
     let mut lambda = 1e-3;
     'outer: for _ in 0..MAX_ITERATIONS {
         let inner = model.inner_fractions(p[6].exp());
-        let mut h = SMatrix::<f64, 7, 7>::zeros();
-        let mut grad = SVector::<f64, 7>::zeros();
+        let mut h = SMatrix::<f64, NP, NP>::zeros();
+        let mut grad = Params::zeros();
         for smp in &samples {
             let (v, j) = model.eval(&p, smp, inner[smp.profile]);
             h += j * j.transpose();
             grad += j * (v - smp.value);
         }
+        model.pin(&mut h, &mut grad);
         loop {
             if lambda > 1e8 {
                 break 'outer;
             }
             let mut damped = h;
-            for d in 0..7 {
+            for d in 0..NP {
                 damped[(d, d)] += lambda * h[(d, d)].max(1e-12);
             }
             let Some(step) = damped.cholesky().map(|c| c.solve(&(-grad))) else {
@@ -729,12 +841,13 @@ fn fit_edge(
     }
     // Gauss–Newton covariance of the parameters, with the noise the residuals show.
     let inner = model.inner_fractions(sigma);
-    let mut h = SMatrix::<f64, 7, 7>::zeros();
+    let mut h = SMatrix::<f64, NP, NP>::zeros();
     for smp in &samples {
         let (_, j) = model.eval(&p, smp, inner[smp.profile]);
         h += j * j.transpose();
     }
-    let noise = cost / (samples.len() as f64 - 7.0);
+    model.pin(&mut h, &mut Params::zeros());
+    let noise = cost / (samples.len() as f64 - model.free() as f64);
     let inflation = correlation_inflation(&model, &p, &samples);
     let cov = h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
@@ -791,9 +904,16 @@ fn correlation_inflation(model: &EdgeModel, p: &Params, samples: &[Sample]) -> f
     (1.0 + 2.0 * rho(across)) * (1.0 + 2.0 * rho(along))
 }
 
-/// Levels from the black ring's middle and the quiet zone's outer part, a one-pixel blur, the
-/// edge where the detector put it.
-fn initial_guess(samples: &[Sample], cell: f64, reach_in: f64, reach_out: f64) -> Params {
+/// Levels from the black ring's middle, the quiet zone's outer part (out to `white_out`) and the
+/// background (from `background_from`, if the window sees it), a one-pixel blur, the edge where
+/// the detector put it.
+fn initial_guess(
+    samples: &[Sample],
+    cell: f64,
+    reach_in: f64,
+    white_out: f64,
+    background_from: Option<f64>,
+) -> Params {
     let mean = |keep: &dyn Fn(f64) -> bool| {
         let (sum, n) = samples
             .iter()
@@ -803,8 +923,12 @@ fn initial_guess(samples: &[Sample], cell: f64, reach_in: f64, reach_out: f64) -
     };
     let (near, far) = ((0.3 * cell).min(0.5 * reach_in), (0.7 * cell).min(reach_in));
     let black = mean(&|s| s <= -near && s >= -far);
-    let white = mean(&|s| s >= 0.6 * reach_out);
-    Params::from([0.0, 0.0, black, 0.0, white, 0.0, 0.0])
+    let white = mean(&|s| s >= 0.6 * white_out && s <= white_out);
+    let background = background_from
+        .map(|from| mean(&|s| s >= from))
+        .filter(|b| b.is_finite())
+        .unwrap_or(white);
+    Params::from([0.0, 0.0, black, 0.0, white, 0.0, 0.0, background, 0.0])
 }
 
 #[cfg(test)]
@@ -830,19 +954,24 @@ mod tests {
             to_image: &to_image,
             edge: 0,
             cells: 8,
+            quiet_zone_cells: 1.0,
         };
         let model = EdgeModel {
             geometry: &geometry,
             profile_t: vec![7.0, 15.5, 30.0, 40.2],
             profile_depth: vec![7.4, 7.5, 7.6, 7.7],
             boundaries: geometry.inner_boundaries(&Vector2::new(1.0, 0.0)),
+            quiet_width: vec![7.6, 7.5, 7.4, 7.3],
+            outer: true,
         };
-        let p = Params::from([0.3, -0.2, 40.0, 3.0, 180.0, -5.0, 1.7f64.ln()]);
+        let p = Params::from([0.3, -0.2, 40.0, 3.0, 180.0, -5.0, 1.7f64.ln(), 30.0, 4.0]);
         for (profile, tau, s) in [
             (0, -0.4, -1.0),
             (1, 0.1, -7.2),
             (2, 0.45, 2.5),
             (3, 0.0, -8.1),
+            (0, -0.2, 6.9),
+            (2, 0.3, 9.5),
         ] {
             let sample = Sample {
                 profile,
@@ -856,7 +985,7 @@ mod tests {
             };
             let inner = model.inner_fractions(p[6].exp());
             let (_, j) = model.eval(&p, &sample, inner[profile]);
-            for k in 0..7 {
+            for k in 0..NP {
                 let h = 1e-6;
                 let (mut a, mut b) = (p, p);
                 a[k] += h;
