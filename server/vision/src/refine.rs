@@ -97,6 +97,10 @@ pub struct EdgeFit {
     pub residual_rms: f64,
     /// Profile samples used.
     pub samples: usize,
+    /// The background beyond the quiet zone minus the white level, at the edge's middle, linear
+    /// grey levels: about 0 on a white plate wider than `RefineSettings::quiet_zone_cells`,
+    /// negative on dark steel. None when the window did not reach past the quiet zone.
+    pub background_step: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -216,6 +220,7 @@ pub fn refine_corners(
         contrast: 0.0,
         residual_rms: 0.0,
         samples: 0,
+        background_step: None,
     }; 4];
     let to_image = TagHomography::from_corners(&ideal).ok_or(RefineError::Edge {
         edge: 0,
@@ -865,6 +870,7 @@ fn fit_edge(
             contrast,
             residual_rms: (cost / samples.len() as f64).sqrt(),
             samples: samples.len(),
+            background_step: outer.then_some(p[7] - p[4]),
         },
     ))
 }

@@ -6,14 +6,13 @@ use rand::{Rng, SeedableRng};
 
 use super::RenderSettings;
 
-const PLAIN_REFLECTANCE: f32 = 0.35;
 const CLUTTER_SHAPES: usize = 80;
 /// Keeps the clutter's random stream apart from the sensor noise's for the same seed.
 const CLUTTER_STREAM: u64 = 0x6261_636b_6772_6f75;
 
 /// Reflectance of the background, row-major, `width * height`.
 pub(super) fn render(width: usize, height: usize, settings: &RenderSettings) -> Vec<f32> {
-    let mut out = vec![PLAIN_REFLECTANCE; width * height];
+    let mut out = vec![settings.background_reflectance as f32; width * height];
     if !settings.clutter || width == 0 || height == 0 {
         return out;
     }

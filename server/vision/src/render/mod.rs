@@ -48,6 +48,8 @@ pub struct RenderSettings {
     pub white_reflectance: f64,
     /// Plate margin beyond the tags' bitmaps, in tag cells.
     pub plate_margin_cells: f64,
+    /// Reflectance of the even background behind the plates (without `clutter`).
+    pub background_reflectance: f64,
     /// Scales scene reflectance to sensor signal.
     pub exposure: f64,
     /// Relative change of illumination from the left to the right edge of the image (0 = even).
@@ -87,6 +89,7 @@ impl RenderSettings {
             black_reflectance: 0.05,
             white_reflectance: 0.85,
             plate_margin_cells: 1.0,
+            background_reflectance: 0.35,
             exposure: 1.0,
             illumination_gradient: 0.0,
             gamma: 1.0,
@@ -117,6 +120,7 @@ impl RenderSettings {
             black_reflectance: 0.12,
             white_reflectance: 0.55,
             plate_margin_cells: 1.0,
+            background_reflectance: 0.35,
             exposure: 1.0,
             illumination_gradient: 0.25,
             gamma: 1.0,
@@ -146,6 +150,9 @@ impl RenderSettings {
         let unit = |v: f64| v.is_finite() && (0.0..=1.0).contains(&v);
         if !unit(self.black_reflectance) || !unit(self.white_reflectance) {
             return Err(bad("black/white_reflectance", "fractions in [0, 1]"));
+        }
+        if !unit(self.background_reflectance) {
+            return Err(bad("background_reflectance", "a fraction in [0, 1]"));
         }
         let non_negative = [
             ("plate_margin_cells", self.plate_margin_cells),

@@ -60,6 +60,15 @@ pub struct Cell {
 
 /// AprilTag's corners and the refined ones, against the truth.
 pub fn measure(detector: &mut Detector, renders: &[(CameraModel, Rendered)]) -> (Cell, Cell) {
+    measure_with(detector, renders, &RefineSettings::default())
+}
+
+/// [`measure`] with other refinement settings.
+pub fn measure_with(
+    detector: &mut Detector,
+    renders: &[(CameraModel, Rendered)],
+    settings: &RefineSettings,
+) -> (Cell, Cell) {
     let (mut raw, mut fine) = (Errors::default(), Errors::default());
     for (camera, r) in renders {
         let truth = r.truth_for(TagFamily::Tag36h11, 0).unwrap().corners;
@@ -72,7 +81,7 @@ pub fn measure(detector: &mut Detector, renders: &[(CameraModel, Rendered)]) -> 
             continue;
         };
         raw.add(&d.corners, &truth);
-        if let Ok(refined) = refine_corners(&r.image, camera, &d, &RefineSettings::default()) {
+        if let Ok(refined) = refine_corners(&r.image, camera, &d, settings) {
             fine.add(&refined.corners, &truth);
         }
     }

@@ -1,0 +1,155 @@
+//! The usual field print — only AprilTag's one-cell white quiet zone, mounted on dark steel or a
+//! grey surface — through both renderers, and the wide white plate it must not make worse.
+//! Issue 15: "the edge profiles reach past the border into the background"; the edge model now
+//! places the background's step at the quiet zone's outer boundary
+//! (`RefineSettings::quiet_zone_cells`).
+
+mod analytic_common;
+mod common;
+
+use analytic_common::*;
+use common::*;
+use digsight_vision::render::analytic::{self, AnalyticSettings, Psf};
+use digsight_vision::render::{RenderSettings, render};
+use digsight_vision::{Detector, DetectorSettings};
+
+const SIGMAS: [f64; 3] = [0.4, 1.0, 2.0];
+
+#[derive(Clone, Copy, Debug)]
+enum Renderer {
+    /// `render::render`, 8×8 rays per pixel, its Gaussian sampled at whole pixels.
+    Supersampler,
+    /// `render::analytic`, exact area coverage convolved with the PSF.
+    Analytic,
+}
+
+/// The tilted 10 m scene at the 16 phases: `margin` cells of plate beyond the bitmap (whose own
+/// outer ring is the one-cell quiet zone) on an even background of reflectance `background`.
+fn renders(
+    renderer: Renderer,
+    sigma: f64,
+    margin: f64,
+    background: f64,
+) -> Vec<(
+    digsight_vision::CameraModel,
+    digsight_vision::render::Rendered,
+)> {
+    let scene = tilted_scene_at_10_m();
+    (0..PHASES)
+        .map(|k| {
+            let camera = phased_camera(k);
+            let r = match renderer {
+                Renderer::Supersampler => {
+                    let settings = RenderSettings {
+                        supersampling: 8,
+                        defocus_sigma_px: sigma,
+                        plate_margin_cells: margin,
+                        background_reflectance: background,
+                        ..RenderSettings::clean()
+                    };
+                    render(&camera, &camera_pose(), &scene, &settings).unwrap()
+                }
+                Renderer::Analytic => {
+                    let settings = AnalyticSettings {
+                        psf: Psf::Gaussian { sigma_px: sigma },
+                        plate_margin_cells: margin,
+                        background_reflectance: background,
+                        ..AnalyticSettings::default()
+                    };
+                    analytic::render(&camera, &camera_pose(), &scene, &settings).unwrap()
+                }
+            };
+            (camera, r)
+        })
+        .collect()
+}
+
+/// Refined-corner bias (px) of the one-cell quiet zone on dark steel (0.1) and on grey (0.35),
+/// per σ, and of the renderers' default plate (one more cell of white) on grey.
+fn table(renderer: Renderer) -> Vec<(f64, Cell, Cell, Cell)> {
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    println!("{renderer:?}, no noise, 16 phases; refined corners, px");
+    println!(
+        "blur σ | quiet zone on 0.1: bias outward RMS | quiet zone on 0.35: bias outward RMS | wide plate on 0.35: bias outward RMS"
+    );
+    SIGMAS
+        .iter()
+        .map(|&sigma| {
+            let [dark, grey, wide] = [(0.0, 0.1), (0.0, 0.35), (1.0, 0.35)].map(|(m, bg)| {
+                measure(&mut detector, &renders(renderer, sigma, m, bg)).1
+            });
+            println!(
+                "{sigma:6.1} |              {:6.4} {:+7.4} {:6.4} |               {:6.4} {:+7.4} {:6.4} |               {:6.4} {:+7.4} {:6.4}",
+                dark.bias,
+                dark.outward,
+                dark.rms,
+                grey.bias,
+                grey.outward,
+                grey.rms,
+                wide.bias,
+                wide.outward,
+                wide.rms
+            );
+            (sigma, dark, grey, wide)
+        })
+        .collect()
+}
+
+/// Bias allowed on the one-cell print: issue 15 targets 0.01 px; 0.02 is the bound here, since
+/// at σ 2 px the wide plate itself leaves 0.017–0.019 px (an error the quiet zone does not cause).
+const QUIET_ZONE_LIMIT_PX: f64 = 0.02;
+/// Slack on the wide plate's figures from before the background step was modelled.
+const WIDE_MARGIN_PX: f64 = 0.002;
+
+/// Refined-corner bias (px) of the same renders before the edge model had the quiet zone's outer
+/// step (commit 373e708): per σ, [one cell on 0.1, one cell on 0.35, wide plate on 0.35].
+const BEFORE_ANALYTIC: [[f64; 3]; 3] = [
+    [0.0052, 0.0046, 0.0043],
+    [0.0404, 0.0273, 0.0058],
+    [0.2931, 0.2090, 0.0185],
+];
+const BEFORE_SUPERSAMPLER: [[f64; 3]; 3] = [
+    [0.0028, 0.0027, 0.0030],
+    [0.0395, 0.0264, 0.0055],
+    [0.2903, 0.2066, 0.0171],
+];
+
+fn check(renderer: Renderer, before: [[f64; 3]; 3]) {
+    let rows = table(renderer);
+    println!("{renderer:?}: bias before → after, px");
+    println!("blur σ | quiet zone on 0.1 | quiet zone on 0.35 | wide plate on 0.35");
+    for (i, (sigma, dark, grey, wide)) in rows.iter().enumerate() {
+        println!(
+            "{sigma:6.1} |  {:6.4} → {:6.4} |   {:6.4} → {:6.4} |    {:6.4} → {:6.4}",
+            before[i][0], dark.bias, before[i][1], grey.bias, before[i][2], wide.bias
+        );
+    }
+    for (i, (sigma, dark, grey, wide)) in rows.into_iter().enumerate() {
+        for (what, cell) in [("on 0.1", &dark), ("on 0.35", &grey), ("wide", &wide)] {
+            assert_eq!(cell.found, PHASES, "{renderer:?} {what}, σ {sigma}");
+        }
+        for (what, cell) in [("on 0.1", &dark), ("on 0.35", &grey)] {
+            assert!(
+                cell.bias <= QUIET_ZONE_LIMIT_PX,
+                "{renderer:?} quiet zone only {what}, σ {sigma}: bias {:.4}",
+                cell.bias
+            );
+        }
+        assert!(
+            wide.bias <= before[i][2] + WIDE_MARGIN_PX,
+            "{renderer:?} wide plate, σ {sigma}: bias {:.4}, before {:.4}",
+            wide.bias,
+            before[i][2]
+        );
+    }
+}
+
+#[test]
+fn one_cell_quiet_zone_on_the_analytic_renderer() {
+    check(Renderer::Analytic, BEFORE_ANALYTIC);
+}
+
+#[test]
+fn one_cell_quiet_zone_on_the_supersampler() {
+    check(Renderer::Supersampler, BEFORE_SUPERSAMPLER);
+}
