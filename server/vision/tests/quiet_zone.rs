@@ -153,3 +153,99 @@ fn one_cell_quiet_zone_on_the_analytic_renderer() {
 fn one_cell_quiet_zone_on_the_supersampler() {
     check(Renderer::Supersampler, BEFORE_SUPERSAMPLER);
 }
+
+/// The background level is a free parameter the window always observes: on dark steel it comes
+/// out dark, on a white plate wider than the setting says it comes out white and costs nothing;
+/// a plate declared wider than the window reaches drops the outer step and keeps the window in
+/// the white. A quiet zone that is no width at all is refused, not fitted.
+#[test]
+fn the_background_level_and_the_quiet_zone_setting() {
+    use digsight_vision::{RefineError, RefineSettings, TagFamily, refine_corners};
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let sigma = 1.0;
+    // Mean over the four edges of every phase's fitted background step, relative to the contrast.
+    fn relative_step(
+        detector: &mut Detector,
+        renders: &[(
+            digsight_vision::CameraModel,
+            digsight_vision::render::Rendered,
+        )],
+        settings: &RefineSettings,
+    ) -> f64 {
+        let (mut sum, mut n) = (0.0, 0.0);
+        for (camera, r) in renders {
+            let d = detector.detect(&r.image).unwrap();
+            let d = d.iter().find(|d| d.id == 0).unwrap();
+            let refined = refine_corners(&r.image, camera, d, settings).unwrap();
+            for e in refined.edges {
+                sum += e
+                    .background_step
+                    .map(|b| b / e.contrast)
+                    .unwrap_or(f64::NAN);
+                n += 1.0;
+            }
+        }
+        sum / n
+    }
+    let defaults = RefineSettings::default();
+    let steel = renders(Renderer::Analytic, sigma, 0.0, 0.1);
+    // White 0.85, black 0.05, steel 0.1: the background is (0.1 − 0.85)/0.8 of the contrast.
+    let expected = (0.1 - 0.85) / (0.85 - 0.05);
+    let found = relative_step(&mut detector, &steel, &defaults);
+    println!(
+        "one cell on steel: background step {found:+.4} of the contrast (expected {expected:+.4})"
+    );
+    assert!((found - expected).abs() < 0.02, "{found} vs {expected}");
+
+    let plate = renders(Renderer::Analytic, sigma, 4.0, 0.1);
+    let found = relative_step(&mut detector, &plate, &defaults);
+    println!("five cells of white, setting 1: background step {found:+.4} of the contrast");
+    assert!(found.abs() < 0.01, "{found}");
+    let default_bias = measure(&mut detector, &plate).1;
+
+    // Declared as it is: five cells, wider than the window reaches at ~9 px per cell.
+    let declared = RefineSettings {
+        quiet_zone_cells: 5.0,
+        ..RefineSettings::default()
+    };
+    let (_, bias) = measure_with(&mut detector, &plate, &declared);
+    let fits = {
+        let (camera, r) = &plate[0];
+        let d = detector.detect(&r.image).unwrap();
+        let d = d.iter().find(|d| d.id == 0).unwrap();
+        refine_corners(&r.image, camera, d, &declared)
+            .unwrap()
+            .edges
+    };
+    println!(
+        "five cells of white: bias {:.4} px with setting 1, {:.4} px with setting 5",
+        default_bias.bias, bias.bias
+    );
+    assert!(fits.iter().all(|e| e.background_step.is_none()));
+    assert_eq!(bias.found, PHASES);
+    assert!(
+        bias.bias <= BEFORE_ANALYTIC[1][2] + WIDE_MARGIN_PX,
+        "{}",
+        bias.bias
+    );
+    assert!(
+        default_bias.bias <= BEFORE_ANALYTIC[1][2] + WIDE_MARGIN_PX,
+        "{}",
+        default_bias.bias
+    );
+
+    let (camera, r) = &steel[0];
+    let d = detector.detect(&r.image).unwrap();
+    let d = d.iter().find(|d| d.id == 0).unwrap();
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let settings = RefineSettings {
+            quiet_zone_cells: bad,
+            ..RefineSettings::default()
+        };
+        match refine_corners(&r.image, camera, d, &settings) {
+            Err(RefineError::QuietZone(_)) => {}
+            other => panic!("quiet_zone_cells {bad}: {other:?}"),
+        }
+    }
+    assert_eq!(d.family, TagFamily::Tag36h11);
+}
