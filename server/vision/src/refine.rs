@@ -99,8 +99,11 @@ pub struct EdgeFit {
     pub samples: usize,
     /// The background beyond the quiet zone minus the white level, at the edge's middle, linear
     /// grey levels: about 0 on a white plate wider than `RefineSettings::quiet_zone_cells`,
-    /// negative on dark steel. None when the window did not reach past the quiet zone.
+    /// negative on dark steel. None when the window could not reach past the quiet zone.
     pub background_step: Option<f64>,
+    /// Whether the edge comes from the model with the background's step; false when there was
+    /// none in reach or the background came out white, and the edge was fitted without it.
+    pub background_modelled: bool,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -165,11 +168,14 @@ const MIN_CELL_PX: f64 = 2.5;
 const CORNER_CLEARANCE_CELLS: f64 = 0.9;
 /// Longest half-profile and most profiles per edge: enough for a near tag without wasting time.
 const MAX_REACH_PX: f64 = 12.0;
-/// Outwards the window reaches this far past the quiet zone's outer boundary (cells), so the
-/// background beyond it is seen, however far the blur spreads the step...
-const PAST_QUIET_ZONE_CELLS: f64 = 0.6;
-/// ...within this many pixels (the inner reach's limit, as far past the white as the inner reach
-/// is past the black ring's third of a cell)...
+/// Outwards the window reaches this far past the quiet zone's outer boundary (cells, and at
+/// least `MIN_PAST_QUIET_ZONE_PX`), so the background beyond it is observed. No further: what
+/// lies beyond is unknown (a plate's edge, clutter, a neighbouring tag), and on the renders' usual
+/// two cells of white on clutter a 0.6-cell reach saw the clutter's blur and spread the corners
+/// of far tags by 5–10 %...
+const PAST_QUIET_ZONE_CELLS: f64 = 0.4;
+/// ...within this many pixels (the inner reach's 12 px, scaled as 1.4 cells are to 0.9, the old
+/// outer reach)...
 const MAX_REACH_OUT_PX: f64 = 20.0;
 /// ...and models the outer step only if it sees at least this many pixels beyond it; otherwise
 /// the zone is wider than the window and the window stays inside the white, as far out as the
@@ -221,6 +227,7 @@ pub fn refine_corners(
         residual_rms: 0.0,
         samples: 0,
         background_step: None,
+        background_modelled: false,
     }; 4];
     let to_image = TagHomography::from_corners(&ideal).ok_or(RefineError::Edge {
         edge: 0,
@@ -602,7 +609,8 @@ fn normal_cdf_pdf(z: f64) -> (f64, f64) {
 /// background's step takes its own blur tail and the black edge is where it is. G is free (steel,
 /// clutter, or more white plate) and the window reaches past q so that G is always observed: on
 /// a wide white plate it simply comes out white. When the zone is wider than the window can
-/// reach there is no outer step to model, and G is pinned to W.
+/// reach there is no outer step to model, and G is pinned to W; when G comes out white, the edge
+/// is fitted again that way (`fit_edge` says why).
 struct EdgeModel<'a> {
     geometry: &'a EdgeGeometry<'a>,
     /// Position along the edge (pixels from its start) of each profile.
@@ -711,11 +719,57 @@ impl EdgeModel<'_> {
     }
 }
 
+/// Fits one edge. Where the window can reach past the quiet zone it fits the model with the
+/// background's step first; if the background then comes out white (a plate wider than the
+/// setting says), the edge is fitted again without that step and with the window inside the
+/// white, since two free levels where one would do cost precision when the blur is a large part
+/// of a cell (on 4–7 px cells at σ 2 px the corners' spread grows by up to a fifth).
 fn fit_edge(
     sampler: &Sampler,
     g: &EdgeGeometry,
     settings: &RefineSettings,
 ) -> Result<(FittedEdge, EdgeFit), &'static str> {
+    let quiet_px = g.quiet_zone_cells * g.cell_across;
+    if quiet_px + MIN_PAST_QUIET_ZONE_PX > MAX_REACH_OUT_PX {
+        return fit_window(sampler, g, settings, false).map(|w| (w.edge, w.fit));
+    }
+    match fit_window(sampler, g, settings, true) {
+        Ok(w) if !w.background_white => Ok((w.edge, w.fit)),
+        Ok(w) => {
+            let (edge, fit) = fit_window(sampler, g, settings, false).map(|p| (p.edge, p.fit))?;
+            Ok((
+                edge,
+                EdgeFit {
+                    background_step: w.fit.background_step,
+                    ..fit
+                },
+            ))
+        }
+        // Without the step the fit is what it was before the background was modelled.
+        Err(_) => fit_window(sampler, g, settings, false).map(|w| (w.edge, w.fit)),
+    }
+}
+
+/// A background within this fraction of the contrast of the white (or within 3σ of it) counts
+/// as white: ignoring it moves the edge by under a hundredth of a pixel at σ 2 px (0.3 px per
+/// unit of contrast, measured on 9-px cells).
+const WHITE_BACKGROUND_FRACTION: f64 = 0.03;
+
+struct WindowFit {
+    edge: FittedEdge,
+    fit: EdgeFit,
+    /// The model had the background's step and found the background indistinguishable from white.
+    background_white: bool,
+}
+
+/// Fits the edge model over one window: with `outer`, the quiet zone's outer step and the
+/// background beyond it; without, a window that stays inside the white.
+fn fit_window(
+    sampler: &Sampler,
+    g: &EdgeGeometry,
+    settings: &RefineSettings,
+    outer: bool,
+) -> Result<WindowFit, &'static str> {
     let length = (g.b - g.a).norm();
     let along = (g.b - g.a) / length;
     let mut normal = Vector2::new(-along.y, along.x);
@@ -728,9 +782,9 @@ fn fit_edge(
     // zone is wider than the window, most of what the window can reach of the white.
     let reach_in = (1.35 * g.cell_across).min(MAX_REACH_PX);
     let quiet_px = g.quiet_zone_cells * g.cell_across;
-    let outer = quiet_px + MIN_PAST_QUIET_ZONE_PX <= MAX_REACH_OUT_PX;
     let reach_out = if outer {
-        ((g.quiet_zone_cells + PAST_QUIET_ZONE_CELLS) * g.cell_across).min(MAX_REACH_OUT_PX)
+        (quiet_px + (PAST_QUIET_ZONE_CELLS * g.cell_across).max(MIN_PAST_QUIET_ZONE_PX))
+            .min(MAX_REACH_OUT_PX)
     } else {
         (0.9 * quiet_px).min(MAX_REACH_PX)
     };
@@ -856,8 +910,21 @@ fn fit_edge(
     let inflation = correlation_inflation(&model, &p, &samples);
     let cov = h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
-    Ok((
-        FittedEdge {
+    // Background minus white at the edge's ends (it is linear along the edge), against its
+    // standard error and the fraction of the contrast that would not matter.
+    let background_white = outer
+        && [-0.5, 0.5].iter().all(|&tau| {
+            let mut d = Params::zeros();
+            d[4] = -1.0;
+            d[5] = -tau;
+            d[7] = 1.0;
+            d[8] = tau;
+            let step = (p[7] - p[4]) + (p[8] - p[5]) * tau;
+            let sd = (d.transpose() * cov * d)[(0, 0)].max(0.0).sqrt();
+            step.abs() <= (WHITE_BACKGROUND_FRACTION * contrast).max(3.0 * sd)
+        });
+    Ok(WindowFit {
+        edge: FittedEdge {
             a: g.a,
             along,
             normal,
@@ -865,14 +932,16 @@ fn fit_edge(
             offset: Vector2::new(p[0], p[1]),
             offset_covariance,
         },
-        EdgeFit {
+        fit: EdgeFit {
             sigma_px: sigma,
             contrast,
             residual_rms: (cost / samples.len() as f64).sqrt(),
             samples: samples.len(),
             background_step: outer.then_some(p[7] - p[4]),
+            background_modelled: outer,
         },
-    ))
+        background_white,
+    })
 }
 
 /// How much more the fit's parameters vary than independent samples would let them: neighbouring

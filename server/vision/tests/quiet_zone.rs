@@ -187,6 +187,23 @@ fn the_background_level_and_the_quiet_zone_setting() {
         }
         sum / n
     }
+    fn modelled(
+        detector: &mut Detector,
+        (camera, r): &(
+            digsight_vision::CameraModel,
+            digsight_vision::render::Rendered,
+        ),
+        settings: &RefineSettings,
+    ) -> Vec<bool> {
+        let d = detector.detect(&r.image).unwrap();
+        let d = d.iter().find(|d| d.id == 0).unwrap();
+        let refined = refine_corners(&r.image, camera, d, settings).unwrap();
+        refined
+            .edges
+            .iter()
+            .map(|e| e.background_modelled)
+            .collect()
+    }
     let defaults = RefineSettings::default();
     let steel = renders(Renderer::Analytic, sigma, 0.0, 0.1);
     // White 0.85, black 0.05, steel 0.1: the background is (0.1 − 0.85)/0.8 of the contrast.
@@ -196,11 +213,22 @@ fn the_background_level_and_the_quiet_zone_setting() {
         "one cell on steel: background step {found:+.4} of the contrast (expected {expected:+.4})"
     );
     assert!((found - expected).abs() < 0.02, "{found} vs {expected}");
+    assert!(
+        modelled(&mut detector, &steel[0], &defaults)
+            .iter()
+            .all(|&m| m)
+    );
 
     let plate = renders(Renderer::Analytic, sigma, 4.0, 0.1);
     let found = relative_step(&mut detector, &plate, &defaults);
     println!("five cells of white, setting 1: background step {found:+.4} of the contrast");
     assert!(found.abs() < 0.01, "{found}");
+    // White beyond the zone: the edge is fitted without the background's step.
+    assert!(
+        modelled(&mut detector, &plate[0], &defaults)
+            .iter()
+            .all(|&m| !m)
+    );
     let default_bias = measure(&mut detector, &plate).1;
 
     // Declared as it is: five cells, wider than the window reaches at ~9 px per cell.
