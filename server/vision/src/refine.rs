@@ -174,8 +174,8 @@ const MAX_REACH_PX: f64 = 12.0;
 /// two cells of white on clutter a 0.6-cell reach saw the clutter's blur and spread the corners
 /// of far tags by 5–10 %...
 const PAST_QUIET_ZONE_CELLS: f64 = 0.4;
-/// ...within this many pixels (the inner reach's 12 px, scaled as 1.4 cells are to 0.9, the old
-/// outer reach)...
+/// ...within this many pixels (about the inner reach's 12 px scaled by 1.4/0.9, this window's
+/// cells over the old one's)...
 const MAX_REACH_OUT_PX: f64 = 20.0;
 /// ...and models the outer step only if it sees at least this many pixels beyond it; otherwise
 /// the zone is wider than the window and the window stays inside the white, as far out as the
