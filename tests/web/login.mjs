@@ -42,8 +42,13 @@ run(async (browser) => {
 
   // The operator view: its stream (WebSocket) runs on the cookie.
   await page.goto(`${base}/`);
-  await page.waitForFunction(() => window.digsight && window.digsight.operator.guidance !== 'none', null, { timeout: 20000 });
-  const value = await page.textContent('[data-part="value"]');
+  // The value read in the same turn as the state that shows it (a loaded machine can turn the
+  // view to NO GUIDANCE between two reads).
+  const shown = await page.waitForFunction(() => {
+    const s = window.digsight && window.digsight.operator;
+    return s && s.guidance !== 'none' ? s.valueCm : null;
+  }, null, { timeout: 20000 });
+  const value = await shown.jsonValue();
   check(/\d/.test(value), 'the operator view shows guidance from a stream opened on the cookie', `${value} cm`);
   await shot(page, shots, 'login-then-operator-1280x800');
 

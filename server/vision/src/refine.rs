@@ -54,6 +54,12 @@ pub struct RefineSettings {
     /// there, so it must not be set wider than the white really is; on a plate wider than it says,
     /// the fitted background simply comes out white.
     pub quiet_zone_cells: f64,
+    /// Fit the background beyond the quiet zone as a second step (`fit_edge`): what a tag
+    /// printed with only its quiet zone, on dark steel, needs (corner bias 0.29 → 0.018 px at
+    /// 2 px blur, `tests/quiet_zone.rs`). Off by default for now: on a wide white plate each
+    /// edge is then fitted twice, 26–38 % more time a frame, which the live tests' 10 Hz cannot
+    /// yet afford; issue 15 turns it on once choosing the model costs nothing.
+    pub quiet_zone_background: bool,
 }
 
 impl Default for RefineSettings {
@@ -65,6 +71,7 @@ impl Default for RefineSettings {
             covariance_scale: 1.0,
             bias_floor_px: 0.01,
             quiet_zone_cells: 1.0,
+            quiet_zone_background: false,
         }
     }
 }
@@ -730,7 +737,7 @@ fn fit_edge(
     settings: &RefineSettings,
 ) -> Result<(FittedEdge, EdgeFit), &'static str> {
     let quiet_px = g.quiet_zone_cells * g.cell_across;
-    if quiet_px + MIN_PAST_QUIET_ZONE_PX > MAX_REACH_OUT_PX {
+    if !settings.quiet_zone_background || quiet_px + MIN_PAST_QUIET_ZONE_PX > MAX_REACH_OUT_PX {
         return fit_window(sampler, g, settings, false).map(|w| (w.edge, w.fit));
     }
     match fit_window(sampler, g, settings, true) {

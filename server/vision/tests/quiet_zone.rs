@@ -76,7 +76,7 @@ fn table(renderer: Renderer) -> Vec<(f64, Cell, Cell, Cell)> {
         .iter()
         .map(|&sigma| {
             let [dark, grey, wide] = [(0.0, 0.1), (0.0, 0.35), (1.0, 0.35)].map(|(m, bg)| {
-                measure(&mut detector, &renders(renderer, sigma, m, bg)).1
+                measure_with(&mut detector, &renders(renderer, sigma, m, bg), &modelling()).1
             });
             println!(
                 "{sigma:6.1} |              {:6.4} {:+7.4} {:6.4} |               {:6.4} {:+7.4} {:6.4} |               {:6.4} {:+7.4} {:6.4}",
@@ -204,7 +204,7 @@ fn the_background_level_and_the_quiet_zone_setting() {
             .map(|e| e.background_modelled)
             .collect()
     }
-    let defaults = RefineSettings::default();
+    let defaults = modelling();
     let steel = renders(Renderer::Analytic, sigma, 0.0, 0.1);
     // White 0.85, black 0.05, steel 0.1: the background is (0.1 − 0.85)/0.8 of the contrast.
     let expected = (0.1 - 0.85) / (0.85 - 0.05);
@@ -229,12 +229,12 @@ fn the_background_level_and_the_quiet_zone_setting() {
             .iter()
             .all(|&m| !m)
     );
-    let default_bias = measure(&mut detector, &plate).1;
+    let default_bias = measure_with(&mut detector, &plate, &modelling()).1;
 
     // Declared as it is: five cells, wider than the window reaches at ~9 px per cell.
     let declared = RefineSettings {
         quiet_zone_cells: 5.0,
-        ..RefineSettings::default()
+        ..modelling()
     };
     let (_, bias) = measure_with(&mut detector, &plate, &declared);
     let fits = {
@@ -276,4 +276,12 @@ fn the_background_level_and_the_quiet_zone_setting() {
         }
     }
     assert_eq!(d.family, TagFamily::Tag36h11);
+}
+
+/// The refinement with the background beyond the quiet zone modelled (off by default).
+fn modelling() -> digsight_vision::RefineSettings {
+    digsight_vision::RefineSettings {
+        quiet_zone_background: true,
+        ..digsight_vision::RefineSettings::default()
+    }
 }
