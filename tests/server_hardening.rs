@@ -70,6 +70,11 @@ fn request_from(
 fn metric(addr: SocketAddr, name: &str) -> f64 {
     let (code, text) = request_with(addr, "GET", "/metrics", None, &bearer(VIEWER_TOKEN));
     assert_eq!(code, 200, "{text}");
+    metric_in(&text, name)
+}
+
+/// A metric's value in the text of `/metrics`.
+fn metric_in(text: &str, name: &str) -> f64 {
     text.lines()
         .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
         .unwrap_or_else(|| panic!("no {name} in /metrics"))
@@ -375,9 +380,7 @@ fn wrong_tokens_are_slowed_limited_per_client_and_logged() {
 fn metric_from(source: IpAddr, addr: SocketAddr, name: &str) -> f64 {
     let (code, text) = request_from(source, addr, "GET", "/metrics", &bearer(VIEWER_TOKEN));
     assert_eq!(code, 200, "{text}");
-    text.lines()
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
-        .unwrap_or_else(|| panic!("no {name} in /metrics"))
+    metric_in(&text, name)
 }
 
 /// The address a server prints on its first line of stdout.
@@ -435,7 +438,7 @@ fn a_download_that_is_never_read_does_not_hold_its_connection() {
     let started = Instant::now();
 
     // Meanwhile a reader gets the whole file.
-    let (code, whole) = request_bytes_as_viewer(addr, &path);
+    let (code, whole) = get_bytes_with(addr, &path, &bearer(VIEWER_TOKEN));
     assert_eq!((code, whole.len()), (200, size));
 
     // 60 s: a safety limit for a busy machine; the server's limit is 20 s.
@@ -459,27 +462,6 @@ fn a_download_that_is_never_read_does_not_hold_its_connection() {
         "the connection was ended, not served to the end ({} bytes)",
         rest.len() + n
     );
-}
-
-fn request_bytes_as_viewer(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
-    let mut s = TcpStream::connect(addr).unwrap();
-    write!(
-        s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\n{}Connection: close\r\n\r\n",
-        bearer(VIEWER_TOKEN)
-    )
-    .unwrap();
-    let mut response = Vec::new();
-    s.read_to_end(&mut response).unwrap();
-    let start = response
-        .windows(4)
-        .position(|w| w == b"\r\n\r\n")
-        .map_or(response.len(), |i| i + 4);
-    let code = std::str::from_utf8(&response[9..12])
-        .unwrap()
-        .parse()
-        .unwrap();
-    (code, response[start..].to_vec())
 }
 
 /// Item 8: the cookie holds a login id that dies at logout, never the token; the server

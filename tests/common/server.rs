@@ -155,10 +155,15 @@ fn split_response(response: &[u8]) -> (u16, &[u8]) {
 
 /// A GET whose body is bytes (a download).
 pub fn get_bytes(addr: SocketAddr, path: &str) -> (u16, Vec<u8>) {
+    get_bytes_with(addr, path, "")
+}
+
+/// [`get_bytes`] with extra header lines (each ending in CRLF).
+pub fn get_bytes_with(addr: SocketAddr, path: &str, headers: &str) -> (u16, Vec<u8>) {
     let mut s = TcpStream::connect(addr).unwrap();
     write!(
         s,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\n{headers}Connection: close\r\n\r\n"
     )
     .unwrap();
     let mut response = Vec::new();

@@ -15,7 +15,8 @@ run(async (browser) => {
   await page.goto(`${base}/login/?next=/`);
   await page.fill('#token', token);
   await Promise.all([page.waitForURL(`${base}/`, { timeout: 10000 }), page.click('button[type="submit"]')]);
-  check(true, 'the operator logs in on the tablet');
+  const cookies = await browser.context.cookies(base);
+  check(cookies.some((c) => c.name === 'digsight_login'), 'the operator logs in on the tablet (a login cookie is set)');
   // The value read in the same turn as the state that shows it (a loaded machine can turn the
   // view to NO GUIDANCE between two reads).
   const shown = await page.waitForFunction(() => {
