@@ -23,6 +23,10 @@
 //! that alone determines its group, so a tag without redundancy (one tag, one camera) cannot be
 //! rejected — no estimator could tell it is wrong.
 //!
+//! A group left without an estimate because the gate rejected what linked it to the world is
+//! told apart from one nothing linked: [`Solution::cut_off_by`] names the rejections
+//! ([`crate::lost_links`]).
+//!
 //! The working frame: see [`crate::covariance`] — the solve runs in the world frame translated
 //! to the centroid of the initialised cameras and markers.
 
@@ -36,6 +40,7 @@ use crate::chi_square::chi_square_quantile;
 use crate::covariance::{Estimate, invert_information};
 use crate::graph::{Network, NetworkError, NodeId, NodeKind, constraint_residual};
 use crate::initialisation::{AMBIGUITY_MARGIN, BEHIND_CAMERA_S, Initialisation, initialise};
+use crate::lost_links::cut_off;
 use crate::marker_pose::{LmSettings, MAX_DAMPING, MarkerPoseSettings};
 use crate::observation::{
     Frame, ObservationError, Resolved, corner_error, corner_residual, resolve,
@@ -139,6 +144,8 @@ pub enum SolveError {
     Projection(#[from] CameraError),
     #[error("calibration: {0}")]
     Calibration(#[from] NetworkError),
+    #[error("initial pose: {0}")]
+    Start(NetworkError),
 }
 
 /// What became of one observation of the frame.
@@ -176,6 +183,28 @@ pub struct Rejection {
     pub round: usize,
 }
 
+impl Rejection {
+    /// "camera bench: tag36h11 id 0 (marker benchmark) at χ² 41.3 > 26.1", for reports;
+    /// `gate_chi2` is [`Solution::gate_chi2`].
+    pub fn describe(&self, net: &Network, gate_chi2: f64) -> String {
+        let name = |id: NodeId| net.node(id).map_or("?", |n| n.name.as_str()).to_string();
+        let family = net
+            .marker(self.marker)
+            .map_or_else(|| "tag".to_string(), |b| b.family.to_string());
+        let fit = if self.chi2.is_finite() {
+            format!("at χ² {:.1} > {gate_chi2:.1}", self.chi2)
+        } else {
+            "behind the camera under the initial poses".to_string()
+        };
+        format!(
+            "camera {}: {family} id {} (marker {}) {fit}",
+            name(self.camera),
+            self.tag_id,
+            name(self.marker)
+        )
+    }
+}
+
 /// The result of [`solve`].
 #[derive(Debug, Clone)]
 pub struct Solution {
@@ -184,6 +213,8 @@ pub struct Solution {
     observations: Vec<ObservationReport>,
     rejected: Vec<Rejection>,
     unobserved: Vec<NodeId>,
+    /// Per node index, indices into `rejected`: see [`Solution::cut_off_by`].
+    cut_off: Vec<Vec<usize>>,
     iterations: usize,
     converged: bool,
     rounds: usize,
@@ -233,6 +264,17 @@ impl Solution {
     /// Nodes whose groups were not reached from the world: no estimate.
     pub fn unobserved(&self) -> &[NodeId] {
         &self.unobserved
+    }
+
+    /// The gate's rejections that cut an unobserved node off from the world: each lay on a path
+    /// that linked the node's group to the world, and with them rejected no path is left (see
+    /// [`crate::lost_links`]). Empty for an observed node, and for one that nothing the frame
+    /// kept or rejected linked to the world (it was simply not seen).
+    pub fn cut_off_by(&self, node: NodeId) -> Vec<&Rejection> {
+        self.cut_off
+            .get(node.index())
+            .map(|ks| ks.iter().map(|&k| &self.rejected[k]).collect())
+            .unwrap_or_default()
     }
 
     /// RMS over the inlier corners of the reprojection error's length, px (0 without inliers).
@@ -303,9 +345,34 @@ pub fn solve(
     frame: &Frame,
     settings: &SolveSettings,
 ) -> Result<Solution, SolveError> {
+    solve_from(net, frame, settings, &[])
+}
+
+/// [`solve`], and also from given initial poses `T_world_node` for the groups of those nodes
+/// (other groups start as the graph initialises them; groups the frame does not link to the
+/// world stay unobserved): whichever start converges to the lower robust cost is kept. A start
+/// can so only help — reach a minimum the graph's initialisation misses — and never make the
+/// solve settle in a worse one, e.g. a mirrored IPPE solution that fits its own tags as well as
+/// the right one (the χ² gate cannot reject that; the comparison of costs does). With no start
+/// it is [`solve`].
+pub fn solve_from(
+    net: &Network,
+    frame: &Frame,
+    settings: &SolveSettings,
+    start: &[(NodeId, Isometry3<f64>)],
+) -> Result<Solution, SolveError> {
     settings.validate()?;
     let obs = resolve(net, frame)?;
     let mut initialisation = initialise(net, &obs, settings);
+    let started = if start.is_empty() {
+        None
+    } else {
+        Some(
+            initialisation
+                .poses_from(net, start)
+                .map_err(SolveError::Start)?,
+        )
+    };
     let offset = centroid(net, &initialisation.group_pose);
     let to_work = Translation3::from(-offset);
     let sigma = settings.sigma_u_px;
@@ -365,7 +432,7 @@ pub fn solve(
             _ => false,
         };
     let mut total_iterations = 0;
-    let chosen = initialisation.resolve_ambiguities(
+    let searched = initialisation.resolve_ambiguities(
         settings.max_exhaustive_ambiguities,
         |world| {
             let a = attempt(world);
@@ -377,6 +444,19 @@ pub fn solve(
         |a| a.as_ref().map_or(f64::INFINITY, |a| a.cost),
         same_minimum,
     )?;
+    let chosen = match &started {
+        None => searched,
+        Some(poses) => {
+            let a = attempt(poses)?;
+            total_iterations += a.iterations;
+            // Lower by more than rounding, as in the ambiguity search.
+            if a.cost < searched.cost - 1e-9 * (1.0 + searched.cost.abs()) {
+                a
+            } else {
+                searched
+            }
+        }
+    };
     let Attempt {
         mut poses,
         mut status,
@@ -439,11 +519,8 @@ pub fn solve(
     for (k, o) in obs.iter().enumerate() {
         let posed_now = posed(net, &poses, o.camera) && posed(net, &poses, o.marker);
         let errors = posed_now.then(|| corner_errors(net, o, &poses)).flatten();
-        let chi2 = posed_now.then(|| {
-            errors
-                .as_ref()
-                .map_or(f64::INFINITY, |e| e.iter().sum::<f64>() / (sigma * sigma))
-        });
+        // Whitened as the gate whitens it (a refined tag's own covariance), not by σ_u alone.
+        let chi2 = posed_now.then(|| chi2_of(net, o, &poses, sigma).unwrap_or(f64::INFINITY));
         let rms_px = errors
             .as_ref()
             .map(|e| (e.iter().sum::<f64>() / 4.0).sqrt());
@@ -467,6 +544,9 @@ pub fn solve(
         .filter(|&i| poses[net.root_of(i)].is_none())
         .map(|i| net.id(i))
         .collect();
+    let cut_off = cut_off(net, &obs, &status, &rejected, |i| {
+        poses[net.root_of(i)].is_some()
+    });
     Ok(Solution {
         estimate: Estimate::new(
             net,
@@ -480,6 +560,7 @@ pub fn solve(
         observations: reports,
         rejected,
         unobserved,
+        cut_off,
         iterations,
         converged,
         rounds,

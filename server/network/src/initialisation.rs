@@ -343,6 +343,24 @@ impl Initialisation {
         poses
     }
 
+    /// The initial poses with those of the reached groups of `start`'s nodes (`T_world_node`)
+    /// replaced; the world's group and unreached groups keep theirs.
+    pub(crate) fn poses_from(
+        &self,
+        net: &Network,
+        start: &[(NodeId, Isometry3<f64>)],
+    ) -> Result<Vec<Option<Isometry3<f64>>>, crate::NetworkError> {
+        let mut poses = self.group_pose.clone();
+        for (node, t_world_node) in start {
+            let i = net.check(*node)?;
+            let root = net.root_of(i);
+            if root != 0 && poses[root].is_some() {
+                poses[root] = Some(t_world_node * net.t_root(i).inverse());
+            }
+        }
+        Ok(poses)
+    }
+
     /// Chooses among the ambiguous tree edges' solutions by loop consistency (module docs).
     ///
     /// `score` evaluates the initial poses of one combination — the solve refines them to

@@ -14,6 +14,7 @@
 //! | robust losses | [`robust`] |
 //! | the χ² distribution (the outlier gate, consistency tests) | [`chi_square`] |
 //! | bundle adjustment: LM on the manifold, χ² gating | [`bundle_adjustment`] |
+//! | which of the gate's rejections cut a group off from the world | [`lost_links`] |
 //! | covariance of the estimate: marginals, point covariance | [`covariance`] |
 //! | predicted covariance of a planned layout, without images | [`prediction`] |
 //! | the calibration's share of the covariance (the C term) | [`calibration_covariance`] |
@@ -57,6 +58,7 @@ pub mod graph;
 pub mod homography;
 pub mod initialisation;
 pub mod ippe;
+pub mod lost_links;
 pub mod marker_pose;
 pub mod observation;
 pub mod prediction;
@@ -68,7 +70,7 @@ mod testing;
 
 pub use bundle_adjustment::{
     DEFAULT_GATE_PROBABILITY, DEFAULT_SIGMA_U_PX, ObservationReport, ObservationStatus, Rejection,
-    Solution, SolveError, SolveSettings, solve,
+    Solution, SolveError, SolveSettings, solve, solve_from,
 };
 pub use chi_square::{chi_square_cdf, chi_square_quantile};
 pub use covariance::{Estimate, PointUncertainty};

@@ -820,7 +820,72 @@ fn unobserved_groups_are_reported_not_errors() {
     assert!(sol.unobserved().contains(&scene.cab));
     assert!(sol.unobserved().contains(&scene.stick_marker));
     assert_eq!(sol.observations()[0].status, ObservationStatus::Unused);
+    // Nothing linked them to the world: no rejection is to blame.
+    assert!(sol.cut_off_by(scene.cab).is_empty() && sol.cut_off_by(scene.stick_marker).is_empty());
     // The benchmark is in the world's group: exact.
     assert_eq!(sol.covariance(scene.benchmark), Some(Matrix6::zeros()));
     assert_eq!(sol.rms_px(), 0.0);
+}
+
+#[test]
+fn groups_the_gate_cut_off_name_the_rejections_that_did_it_and_only_those() {
+    // Layout A: the cab's only link to the world is the single benchmark tag. Its corner 2 is
+    // 5 px off (no pose of a flat tag fits that), so the gate rejects it: the cab, and the stick
+    // marker seen from it, are cut off by that rejection.
+    let scene = prototype(SceneOptions::new(Layout::A, 10.0));
+    let mut noise = Gaussian::new(21);
+    let mut bench = scene.detections(scene.bench, scene.benchmark, SIGMA, &mut noise);
+    bench[0].corners[2].x += 5.0;
+    let mut frame = Frame::from_detections(&scene.net, scene.bench, &bench).unwrap();
+    let stick = scene.detections(scene.stick_camera, scene.stick_marker, SIGMA, &mut noise);
+    frame
+        .add_detections(&scene.net, scene.stick_camera, &stick)
+        .unwrap();
+    let sol = solve(&scene.net, &frame, &SolveSettings::default()).unwrap();
+    assert_eq!(sol.rejected().len(), 1, "{:?}", sol.observations());
+    let r = &sol.rejected()[0];
+    assert_eq!(
+        (r.camera, r.marker, r.tag_id),
+        (scene.bench, scene.benchmark, 0)
+    );
+    let why = r.describe(&scene.net, sol.gate_chi2());
+    eprintln!("cut off by {why}");
+    assert!(
+        why.starts_with("camera bench: tag36h11 id 0 (marker benchmark) at χ² ")
+            && why.ends_with("> 26.1"),
+        "{why}"
+    );
+    for node in [scene.cab, scene.stick_marker, scene.stick_camera] {
+        assert!(sol.pose(node).is_none());
+        assert_eq!(sol.cut_off_by(node), vec![r]);
+    }
+    // The world's own group is not cut off.
+    assert!(sol.cut_off_by(scene.benchmark).is_empty());
+
+    // Layout B: one of the four benchmark tags rejected did not matter (the other three link
+    // the cab); the stick marker's only view, 20 px off at one corner, cut the stick marker off.
+    let scene = prototype(SceneOptions::new(Layout::B, 10.0));
+    let mut noise = Gaussian::new(22);
+    let mut bench = scene.detections(scene.bench, scene.benchmark, SIGMA, &mut noise);
+    for c in bench[1].corners.iter_mut() {
+        c.x += 20.0;
+    }
+    let mut frame = Frame::from_detections(&scene.net, scene.bench, &bench).unwrap();
+    let mut stick = scene.detections(scene.stick_camera, scene.stick_marker, SIGMA, &mut noise);
+    stick[0].corners[0].y += 20.0;
+    frame
+        .add_detections(&scene.net, scene.stick_camera, &stick)
+        .unwrap();
+    let sol = solve(&scene.net, &frame, &SolveSettings::default()).unwrap();
+    let mut rejected: Vec<_> = sol
+        .rejected()
+        .iter()
+        .map(|r| (r.camera, r.tag_id))
+        .collect();
+    rejected.sort();
+    assert_eq!(rejected, [(scene.bench, 1), (scene.stick_camera, 10)]);
+    assert!(sol.pose(scene.cab).is_some() && sol.cut_off_by(scene.cab).is_empty());
+    let by = sol.cut_off_by(scene.stick_marker);
+    assert_eq!(by.len(), 1);
+    assert_eq!((by[0].camera, by[0].tag_id), (scene.stick_camera, 10));
 }

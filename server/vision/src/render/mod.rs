@@ -14,6 +14,7 @@ pub mod analytic;
 mod background;
 mod effects;
 pub mod placement;
+pub mod tamper;
 
 use image::GrayImage;
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
