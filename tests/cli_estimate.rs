@@ -212,3 +212,97 @@ fn site_configuration_errors_name_the_file_and_the_field() {
     let msg = config_error(|s| s.replace("gap = 0.10", "gap = 0.10\ncolour = \"red\""));
     assert!(msg.contains("colour"), "{msg}");
 }
+
+/// config/prototype-a.toml with a bucket on the dipper (config/sim-stick.json's teeth and
+/// potentiometer), so that every frame has a Fix.
+fn prototype_a_site(dir: &Path) -> PathBuf {
+    let mut site = std::fs::read_to_string(prototype_a_config()).unwrap();
+    let stick = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/sim-stick.json");
+    site += &format!(
+        "\n[bucket]\nbody = \"dipper\"\ncalibration = {:?}\npotentiometer_sigma = 0.0005\n",
+        stick.to_str().unwrap()
+    );
+    let path = dir.join("site.toml");
+    std::fs::write(&path, site).unwrap();
+    path
+}
+
+#[test]
+fn a_benchmark_the_gate_rejects_is_named_in_the_status_and_the_fix() {
+    // Layout A: the cab's only link to the world is the single benchmark tag. In frame 1 its
+    // corner 2 is 3 px off in the bench camera's image (a bent plate): the gate rejects it, the
+    // cab and the dipper are cut off, and both the status and the Fix must say so — with the
+    // camera, the tag and its χ² — not a silent not_observed / marker_not_seen.
+    use digsight_vision::render::tamper::move_corner;
+    use digsight_vision::{MarkerBoard, TagFamily};
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    let marker = facing(Point3::new(0.5, 8.0, 1.0), Point3::from(STICK_EYE)).unwrap();
+    for (n, offset) in [(0u64, 0.0), (1, 3.0)] {
+        let benchmark = (
+            MarkerBoard::single(TagFamily::Tag36h11, 0, 0.46),
+            BENCHMARK_A_CENTRE,
+        );
+        render_layout_frame(&frames, n, benchmark, &marker, 40 + n, |camera, r| {
+            let corners = r.truth_for(TagFamily::Tag36h11, 0).unwrap().corners;
+            if camera != "bench" || offset == 0.0 {
+                return r.image.clone();
+            }
+            let side = (corners[1] - corners[0]).norm();
+            move_corner(
+                &r.image,
+                &corners,
+                2,
+                nalgebra::Vector2::x() * offset,
+                side / 2.0,
+            )
+        });
+    }
+    std::fs::write(
+        frames.join("sensors.jsonl"),
+        "{\"frame\": 0, \"bucket_stroke_m\": 0.8}\n{\"frame\": 1, \"bucket_stroke_m\": 0.8}\n",
+    )
+    .unwrap();
+    let site = prototype_a_site(dir.path());
+    let out = digsight(&[
+        "estimate",
+        "--config",
+        site.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let lines: Vec<serde_json::Value> = stdout(&out)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    for line in &lines {
+        println!(
+            "frame {}: status {}\n  fix reasons {}\n  rejected {}",
+            line["frame"], line["status"], line["fix"]["reasons"], line["rejected"]
+        );
+    }
+    // Untouched, the same tag passes (outdoor effects: its corner covariance is not the
+    // over-confident one of clean frames, issue 15).
+    assert_eq!(lines[0]["status"], "ok", "{}", lines[0]);
+    let bent = &lines[1];
+    let status = bent["status"].as_str().unwrap();
+    let expected = "solve_rejected: cab, dipper cut off from the world: the χ² gate rejected \
+                    camera bench: tag36h11 id 0 (marker benchmark) at χ² ";
+    assert!(status.starts_with(expected), "{status}");
+    let chi2 = bent["rejected"][0]["chi2"].as_f64().unwrap();
+    assert!(
+        status.ends_with(&format!("at χ² {chi2:.1} > 26.1")),
+        "{status}"
+    );
+    let reason = &bent["fix"]["reasons"][0];
+    assert_eq!(reason["code"], "solve_rejected", "{}", bent["fix"]);
+    let message = reason["message"].as_str().unwrap();
+    assert!(
+        message.starts_with("the stick (dipper) cut off from the world: the χ² gate rejected")
+            && message.contains("camera bench: tag36h11 id 0 (marker benchmark)")
+            && message.contains(&format!("χ² {chi2:.1} > 26.1")),
+        "{message}"
+    );
+    assert_eq!(bent["fix"]["status"], "no_fix");
+}

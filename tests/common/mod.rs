@@ -22,6 +22,11 @@ pub fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
+/// The sample site of the prototype's layout A.
+pub fn prototype_a_config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/prototype-a.toml")
+}
+
 /// The sample site of the prototype's layout B.
 pub fn prototype_b_config() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/prototype-b.toml")
@@ -43,6 +48,31 @@ pub fn render_prototype_frame(
     t_world_stick_marker: &nalgebra::Isometry3<f64>,
     seed: u64,
 ) {
+    use digsight_vision::{MarkerBoard, TagFamily};
+    let benchmark = (
+        MarkerBoard::grid(TagFamily::Tag36h11, 2, 2, 0.46, 0.10, 0),
+        BENCHMARK_CENTRE,
+    );
+    render_layout_frame(dir, n, benchmark, t_world_stick_marker, seed, |_, r| {
+        r.image.clone()
+    });
+}
+
+/// Layout A's benchmark (config/prototype-a.toml): one tag36h11 tag, id 0, 0.46 m.
+pub const BENCHMARK_A_CENTRE: [f64; 3] = [-2.4, 7.6, 1.0];
+
+/// Renders frame `n` of a prototype layout — `benchmark` (board, centre) facing the bench
+/// camera, which looks at its centre, and the stick tag (id 10, 0.46 m) at
+/// `t_world_stick_marker` — for both cameras as `DIR/<camera>/<n>.png`, with outdoor effects
+/// seeded by `seed`; `tamper` may change each camera's image before it is written.
+pub fn render_layout_frame(
+    dir: &Path,
+    n: u64,
+    benchmark: (digsight_vision::MarkerBoard, [f64; 3]),
+    t_world_stick_marker: &nalgebra::Isometry3<f64>,
+    seed: u64,
+    tamper: impl Fn(&str, &digsight_vision::render::Rendered) -> image::GrayImage,
+) {
     use digsight_vision::render::placement::{facing, look_at};
     use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
     use digsight_vision::{CameraModel, MarkerBoard, TagFamily};
@@ -50,11 +80,11 @@ pub fn render_prototype_frame(
 
     let camera = CameraModel::pinhole(1280, 960, 1731.0, 1731.0, 639.5, 479.5);
     let bench_eye = Point3::from(BENCH_EYE);
-    let bench_centre = Point3::from(BENCHMARK_CENTRE);
+    let bench_centre = Point3::from(benchmark.1);
     let scene = Scene {
         markers: vec![
             PlacedMarker {
-                board: MarkerBoard::grid(TagFamily::Tag36h11, 2, 2, 0.46, 0.10, 0),
+                board: benchmark.0,
                 pose: facing(bench_centre, bench_eye).unwrap(),
             },
             PlacedMarker {
@@ -74,7 +104,7 @@ pub fn render_prototype_frame(
         let settings = RenderSettings::outdoor(seed * 2 + (name == "stick") as u64);
         let r = render(&camera, &pose, &scene, &settings).unwrap();
         std::fs::create_dir_all(dir.join(name)).unwrap();
-        r.image
+        tamper(name, &r)
             .save(dir.join(name).join(format!("{n:06}.png")))
             .unwrap();
     }

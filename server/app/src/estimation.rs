@@ -8,7 +8,7 @@ use digsight_vision::{CameraModel, Detection, Detector, RefineSettings, refine_d
 use image::GrayImage;
 use serde::Serialize;
 
-use crate::guidance_pipeline::Guidance;
+use crate::guidance_pipeline::{Guidance, cut_off_reason};
 use crate::layout::Layout;
 use crate::site::SiteConfig;
 
@@ -268,7 +268,7 @@ impl Estimator {
             result.fix = self
                 .guidance
                 .as_mut()
-                .map(|g| g.fix(time, frame, None, reading, &down));
+                .map(|g| g.fix(time, frame, net, None, reading, &down));
             return Ok(result);
         }
         let solution = match solve(net, &observations, &self.solve) {
@@ -276,7 +276,7 @@ impl Estimator {
             Err(e) => {
                 result.status = format!("solve_failed: {e}");
                 result.fix = self.guidance.as_mut().map(|g| {
-                    let mut fix = g.fix(time, frame, None, reading, &down);
+                    let mut fix = g.fix(time, frame, net, None, reading, &down);
                     // Markers were seen; the solve refused them: say that, not "not seen".
                     fix.reasons[0] = Reason::new(ReasonCode::SolveRejected, e.to_string());
                     fix
@@ -312,18 +312,18 @@ impl Estimator {
                 result.points.push(report);
             }
         }
-        let missing: Vec<&str> = self
+        let missing: Vec<(&str, NodeId)> = self
             .layout
             .bodies
             .iter()
             .filter(|(b, _)| !result.bodies.iter().any(|r| &r.name == b))
-            .map(|(b, _)| b.as_str())
+            .map(|(b, id)| (b.as_str(), *id))
             .collect();
         if !missing.is_empty() {
-            result.status = format!("not_observed: {}", missing.join(", "));
+            result.status = missing_status(net, &solution, &missing);
         }
         if let Some(g) = self.guidance.as_mut() {
-            let fix = g.fix(time, frame, Some(&solution), reading, &down);
+            let fix = g.fix(time, frame, net, Some(&solution), reading, &down);
             if let Some(teeth) = &fix.teeth {
                 for tooth in ToothName::ALL {
                     let t = teeth.get(tooth);
@@ -339,6 +339,29 @@ impl Estimator {
         }
         Ok(result)
     }
+}
+
+/// The status of a frame that left bodies without an estimate: `solve_rejected: …` for those
+/// the χ² gate cut off from the world (naming the rejected tags and their χ²), then
+/// `not_observed: …` for those nothing linked to the world.
+fn missing_status(
+    net: &digsight_network::Network,
+    solution: &Solution,
+    missing: &[(&str, NodeId)],
+) -> String {
+    let (cut, unseen): (Vec<_>, Vec<_>) = missing
+        .iter()
+        .copied()
+        .partition(|(_, id)| !solution.cut_off_by(*id).is_empty());
+    let mut parts = Vec::new();
+    if let Some(why) = cut_off_reason(net, solution, &cut) {
+        parts.push(format!("solve_rejected: {why}"));
+    }
+    if !unseen.is_empty() {
+        let names: Vec<&str> = unseen.iter().map(|(b, _)| *b).collect();
+        parts.push(format!("not_observed: {}", names.join(", ")));
+    }
+    parts.join("; ")
 }
 
 /// One camera's detections, refined (see `refine_detections` for what is kept), and a line for

@@ -10,7 +10,7 @@ use digsight_guidance::design::{Design, DesignQuery as DesignAnswer};
 use digsight_guidance::fix::{CutFill, DesignQuery, Fix, Reason, ReasonCode, ToothName};
 use digsight_guidance::kinematics::{AngleMap, AnglePolynomial, BucketModel, ToothPoint};
 use digsight_guidance::utilities::{AlarmThresholds, BucketGeometry, UtilityAlarms, UtilityMap};
-use digsight_network::{NodeId, Solution};
+use digsight_network::{Network, NodeId, Solution};
 
 use crate::calibration_files::StickFile;
 use crate::site::{GuidanceConfig, SiteConfig};
@@ -117,17 +117,19 @@ impl Guidance {
         self.design = Some(design);
     }
 
-    /// The Fix of one frame. `solution` is None when no marker was seen; `reading` None when
-    /// the potentiometer gave nothing for this frame.
+    /// The Fix of one frame. `solution` is None when no marker was seen (`net` is the network
+    /// it was solved on, for the names in the reasons); `reading` None when the potentiometer
+    /// gave nothing for this frame.
     pub fn fix(
         &mut self,
         time: f64,
         frame: u64,
+        net: &Network,
         solution: Option<&Solution>,
         reading: Option<f64>,
         cameras_down: &[String],
     ) -> Fix {
-        let mut fix = self.fix_of(time, frame, solution, reading);
+        let mut fix = self.fix_of(time, frame, net, solution, reading);
         for camera in cameras_down {
             fix.reasons.push(Reason::new(
                 ReasonCode::CameraDown,
@@ -142,6 +144,7 @@ impl Guidance {
         &mut self,
         time: f64,
         frame: u64,
+        net: &Network,
         solution: Option<&Solution>,
         reading: Option<f64>,
     ) -> Fix {
@@ -154,7 +157,15 @@ impl Guidance {
             solution.pose(self.pin_body),
             solution.covariance(self.pin_body),
         ) else {
-            return no_fix(ReasonCode::MarkerNotSeen, "the stick was not located");
+            // Seen but refused by the gate is not "not seen": name what was rejected.
+            let stick = format!(
+                "the stick ({})",
+                net.node(self.pin_body).map_or("?", |n| n.name.as_str())
+            );
+            return match cut_off_reason(net, solution, &[(&stick, self.pin_body)]) {
+                Some(why) => no_fix(ReasonCode::SolveRejected, &why),
+                None => no_fix(ReasonCode::MarkerNotSeen, "the stick was not located"),
+            };
         };
         if let Some(why) = contested(solution) {
             return no_fix(ReasonCode::SolveRejected, &why);
@@ -335,6 +346,43 @@ pub(crate) fn bucket_model_of(
         .validate()
         .with_context(|| format!("{}: the bucket model", path.display()))?;
     Ok(model)
+}
+
+/// Why these unobserved nodes have no estimate when the χ² gate is the reason: "NAMES cut off
+/// from the world: the χ² gate rejected camera …: FAMILY id N (marker …) at χ² X > GATE; …",
+/// every rejection that lay on a path linking one of them to the world
+/// ([`Solution::cut_off_by`]), once each; None if no rejection cut any of them off.
+pub(crate) fn cut_off_reason(
+    net: &Network,
+    solution: &Solution,
+    nodes: &[(&str, NodeId)],
+) -> Option<String> {
+    let mut rejections = Vec::new();
+    let mut names = Vec::new();
+    for (name, node) in nodes {
+        let by = solution.cut_off_by(*node);
+        if by.is_empty() {
+            continue;
+        }
+        names.push(*name);
+        for r in by {
+            if !rejections.contains(&r) {
+                rejections.push(r);
+            }
+        }
+    }
+    if rejections.is_empty() {
+        return None;
+    }
+    let listed: Vec<String> = rejections
+        .iter()
+        .map(|r| r.describe(net, solution.gate_chi2()))
+        .collect();
+    Some(format!(
+        "{} cut off from the world: the χ² gate rejected {}",
+        names.join(", "),
+        listed.join("; ")
+    ))
 }
 
 /// A sighting the solve rejected that no other sighting of its marker outvotes: two sightings
