@@ -230,7 +230,6 @@ fn stick_within_its_covariance(scene: &Scene, sol: &Solution, truth: &Machine) -
 #[test]
 fn a_stray_tag_carrying_a_benchmark_id_is_rejected_and_the_good_tags_kept() {
     let scene = prototype(SceneOptions::new(Layout::B, 10.0));
-    let machine = Machine::of(&scene);
     // A tag with the benchmark's id 2, 1.3 m left of the stick marker, in the stick camera's view
     // (which does not see the benchmark): another place, the wrong marker.
     let at = Point3::new(-0.8, 10.0, 1.0);
@@ -238,29 +237,9 @@ fn a_stray_tag_carrying_a_benchmark_id_is_rejected_and_the_good_tags_kept() {
         board: MarkerBoard::single(TagFamily::Tag36h11, 2, 0.46),
         pose: facing(at, Point3::from(common::STICK_EYE)).unwrap(),
     };
-    for corners in [Corners::Paper, Corners::Refined] {
-        let extra = [(scene.stick_camera, stray.clone())];
-        let frame = observe(&scene, &machine, &extra, corners, 1, untouched);
-        let sol = solve(&scene.net, &frame, &SolveSettings::default()).unwrap();
-        println!(
-            "stray tag 2 by the stick camera, {corners:?}:\n{}",
-            table(&scene, &sol)
-        );
-        assert_only_rejected(
-            &scene,
-            &sol,
-            corners,
-            &[(scene.stick_camera, scene.benchmark, 2)],
-        );
-        assert!(
-            sol.rejected()[0].chi2 > 1e3,
-            "χ² {}",
-            sol.rejected()[0].chi2
-        );
-        if corners == Corners::Paper || GOOD_KEPT_WITH_REFINED {
-            assert!(stick_within_its_covariance(&scene, &sol, &machine));
-        }
-    }
+    let expected = (scene.stick_camera, scene.benchmark, 2);
+    let what = "stray tag 2 by the stick camera";
+    rejected_with_either_model(&scene, what, stray, expected, 1);
 }
 
 /// `T_world_marker` of the marker's mirror image in the vertical plane that takes its centre to
@@ -285,34 +264,39 @@ fn a_reflection_of_the_stick_marker_is_rejected_and_the_good_tags_kept() {
         third_camera: true,
         ..SceneOptions::new(Layout::B, 10.0)
     });
-    let machine = Machine::of(&scene);
+    let stick = Machine::of(&scene).stick;
     // Tag 10 seen by the bench camera beside the benchmark, at the stick marker's mirror pose;
     // the stick and third cameras see the real one.
     let reflection = PlacedMarker {
         board: MarkerBoard::single(TagFamily::Tag36h11, 10, 0.46),
-        pose: mirrored(&machine.stick, Point3::new(-0.4, 4.75, 1.2)),
+        pose: mirrored(&stick, Point3::new(-0.4, 4.75, 1.2)),
     };
+    let expected = (scene.bench, scene.stick_marker, 10);
+    let what = "tag 10 reflected into the bench camera";
+    rejected_with_either_model(&scene, what, reflection, expected, 2);
+}
+
+/// A frame of `scene` with the extra `tag` in the view of camera `expected.0` only: that
+/// sighting is rejected first, far beyond the gate, with either corner model, and the good tags
+/// kept (see [`assert_only_rejected`]).
+fn rejected_with_either_model(
+    scene: &Scene,
+    what: &str,
+    tag: PlacedMarker,
+    expected: (NodeId, NodeId, u32),
+    seed: u64,
+) {
+    let machine = Machine::of(scene);
     for corners in [Corners::Paper, Corners::Refined] {
-        let extra = [(scene.bench, reflection.clone())];
-        let frame = observe(&scene, &machine, &extra, corners, 2, untouched);
+        let extra = [(expected.0, tag.clone())];
+        let frame = observe(scene, &machine, &extra, corners, seed, untouched);
         let sol = solve(&scene.net, &frame, &SolveSettings::default()).unwrap();
-        println!(
-            "tag 10 reflected into the bench camera, {corners:?}:\n{}",
-            table(&scene, &sol)
-        );
-        assert_only_rejected(
-            &scene,
-            &sol,
-            corners,
-            &[(scene.bench, scene.stick_marker, 10)],
-        );
-        assert!(
-            sol.rejected()[0].chi2 > 1e3,
-            "χ² {}",
-            sol.rejected()[0].chi2
-        );
+        println!("{what}, {corners:?}:\n{}", table(scene, &sol));
+        assert_only_rejected(scene, &sol, corners, &[expected]);
+        let chi2 = sol.rejected()[0].chi2;
+        assert!(chi2 > 1e3, "χ² {chi2}");
         if corners == Corners::Paper || GOOD_KEPT_WITH_REFINED {
-            assert!(stick_within_its_covariance(&scene, &sol, &machine));
+            assert!(stick_within_its_covariance(scene, &sol, &machine));
         }
     }
 }
@@ -542,14 +526,20 @@ fn correct_tags_in_clean_frames_mostly_pass_the_gate() {
 }
 
 /// Issue 15 item 4's acceptance side, to be switched on with the corner error model of item 2:
-/// `cargo test --release -p digsight-network --test gate -- --ignored`.
+/// `cargo test --release -p digsight-network --test gate -- --ignored` (`GATE_FRAMES`, default
+/// 500 frames per row, sets the sample; the paper's model is printed beside for comparison).
 #[test]
 #[ignore = "fails until the corner error model is honest (issue 15 item 2)"]
 fn correct_tags_pass_the_gate_at_every_distance() {
+    let frames = std::env::var("GATE_FRAMES")
+        .ok()
+        .and_then(|f| f.parse().ok())
+        .unwrap_or(500);
     let mut failures = Vec::new();
     for layout in [Layout::A, Layout::B] {
         for distance in [5.0, 10.0, 15.0] {
-            let (passed, seen) = pass_rate(layout, distance, Corners::Refined, 500);
+            pass_rate(layout, distance, Corners::Paper, frames);
+            let (passed, seen) = pass_rate(layout, distance, Corners::Refined, frames);
             if (passed as f64) < 0.999 * seen as f64 {
                 failures.push(format!("{layout:?} {distance} m: {passed}/{seen}"));
             }
