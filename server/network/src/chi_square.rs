@@ -38,8 +38,15 @@ fn ln_gamma(x: f64) -> f64 {
 
 /// Regularised lower incomplete gamma P(a, x) for a > 0, x ≥ 0.
 fn lower_gamma_regularised(a: f64, x: f64) -> f64 {
+    let (p, _) = incomplete_gamma_regularised(a, x);
+    p
+}
+
+/// (P(a, x), Q(a, x)) = (lower, upper) regularised incomplete gamma, each computed directly in
+/// its own range so that a far tail keeps its digits (Q ≈ 1e-100 is not 1 − 1).
+fn incomplete_gamma_regularised(a: f64, x: f64) -> (f64, f64) {
     if x <= 0.0 {
-        return 0.0;
+        return (0.0, 1.0);
     }
     let log_prefactor = -x + a * x.ln() - ln_gamma(a);
     if x < a + 1.0 {
@@ -55,7 +62,8 @@ fn lower_gamma_regularised(a: f64, x: f64) -> f64 {
                 break;
             }
         }
-        (sum * log_prefactor.exp()).min(1.0)
+        let p = (sum * log_prefactor.exp()).min(1.0);
+        (p, 1.0 - p)
     } else {
         // Q(a, x) by the modified Lentz continued fraction.
         let tiny = 1e-300;
@@ -81,7 +89,8 @@ fn lower_gamma_regularised(a: f64, x: f64) -> f64 {
                 break;
             }
         }
-        (1.0 - log_prefactor.exp() * h).max(0.0)
+        let q = (log_prefactor.exp() * h).clamp(0.0, 1.0);
+        (1.0 - q, q)
     }
 }
 
@@ -94,6 +103,17 @@ pub fn chi_square_cdf(dof: f64, x: f64) -> f64 {
         return 1.0;
     }
     lower_gamma_regularised(0.5 * dof, 0.5 * x)
+}
+
+/// P(X ≥ x) for X ~ χ²(dof), accurate far into the tail (a p-value); 1 for x ≤ 0.
+pub fn chi_square_sf(dof: f64, x: f64) -> f64 {
+    if x.is_nan() || dof.is_nan() || dof <= 0.0 {
+        return f64::NAN;
+    }
+    if x == f64::INFINITY {
+        return 0.0;
+    }
+    incomplete_gamma_regularised(0.5 * dof, 0.5 * x).1
 }
 
 /// The x with P(X ≤ x) = p for X ~ χ²(dof); NaN unless 0 < p < 1 and dof > 0.
@@ -166,6 +186,22 @@ mod tests {
                 assert!((got - expected).abs() < 1e-14, "{m} {x}: {got} {expected}");
             }
         }
+    }
+
+    #[test]
+    fn the_upper_tail_keeps_its_digits_far_out() {
+        // χ²(2): P(X ≥ x) = e^{−x/2}, also where 1 − CDF is 0.
+        for &x in &[0.5, 3.0, 80.0, 400.0, 1400.0] {
+            let expected = (-0.5 * x).exp();
+            let got = chi_square_sf(2.0, x);
+            assert!(
+                (got - expected).abs() <= 1e-12 * expected,
+                "{x}: {got:e} vs {expected:e}"
+            );
+        }
+        assert!((chi_square_sf(3.0, 2.0) + chi_square_cdf(3.0, 2.0) - 1.0).abs() < 1e-15);
+        assert_eq!(chi_square_sf(3.0, -1.0), 1.0);
+        assert_eq!(chi_square_sf(3.0, f64::INFINITY), 0.0);
     }
 
     #[test]

@@ -70,7 +70,7 @@ pub use bundle_adjustment::{
     DEFAULT_GATE_PROBABILITY, DEFAULT_SIGMA_U_PX, ObservationReport, ObservationStatus, Rejection,
     Solution, SolveError, SolveSettings, solve,
 };
-pub use chi_square::{chi_square_cdf, chi_square_quantile};
+pub use chi_square::{chi_square_cdf, chi_square_quantile, chi_square_sf};
 pub use covariance::{Estimate, PointUncertainty};
 pub use graph::{ConstraintId, Network, NetworkError, Node, NodeId, NodeKind};
 pub use homography::{Homography, HomographyError};

@@ -6,109 +6,29 @@
 //! pass's camera (it needs a camera model to straighten the edges) and calibrates again. The
 //! asserted result is the second pass's.
 
-use digsight_network::calibration::{Calibration, CalibrationSettings, CalibrationView, calibrate};
-use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
-use digsight_vision::{
-    CameraModel, Detector, DetectorSettings, Distortion, MarkerBoard, RefineSettings, TagFamily,
-    refine_corners,
-};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+#[path = "common/board_views.rs"]
+mod board_views;
 
-fn true_camera() -> CameraModel {
-    CameraModel::pinhole(1280, 960, 1731.0, 1729.0, 641.3, 478.8).with_distortion(Distortion {
-        k1: -0.20,
-        k2: 0.05,
-        ..Distortion::default()
-    })
-}
-
-/// 6 rows × 8 columns of 40 mm tags with 10 mm gaps: 0.40 m × 0.30 m of tags, 870 px wide at
-/// 0.8 m and 460 px at 1.5 m.
-fn board() -> MarkerBoard {
-    MarkerBoard::grid(TagFamily::Tag36h11, 6, 8, 0.04, 0.01, 0)
-}
-
-/// T_camera_board for view i: tilts of 20–45° about both board axes with alternating signs,
-/// distances 0.85–1.45 m, and the board centre moved about the image.
-fn view_pose(i: usize) -> Isometry3<f64> {
-    let frac = |k: usize, n: usize| (k % n) as f64 / (n - 1) as f64;
-    let sx = if i.is_multiple_of(2) { 1.0 } else { -1.0 };
-    let sy = if (i / 2).is_multiple_of(2) { 1.0 } else { -1.0 };
-    let ax = sx * (20.0 + 25.0 * frac(i, 4)).to_radians();
-    let ay = sy * (20.0 + 25.0 * frac(i * 3 + 1, 5)).to_radians();
-    let distance = 0.85 + 0.6 * frac(i * 7, 6);
-    // Where the board centre lands, in normalised image coordinates.
-    let (u, v) = (
-        0.09 * ((i as f64) * 1.3).sin(),
-        0.07 * ((i as f64) * 2.1).cos(),
-    );
-    let rotation = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), ay)
-        * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), ax);
-    Isometry3::from_parts(
-        Translation3::new(u * distance, v * distance, distance),
-        rotation,
-    )
-}
-
-const VIEWS: usize = 18;
+use board_views::{VIEWS, capture, detected_views, radial_lens, refined_views, view_pose};
+use digsight_network::calibration::{Calibration, CalibrationSettings, calibrate};
+use digsight_vision::CameraModel;
 
 #[test]
 fn calibration_from_rendered_views_recovers_the_camera() {
-    let camera = true_camera();
-    let board = board();
-    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
-    let mut views = Vec::new();
-    let mut captured = Vec::new();
-    for i in 0..VIEWS {
-        let scene = Scene {
-            markers: vec![PlacedMarker {
-                board: board.clone(),
-                pose: view_pose(i),
-            }],
-        };
-        let rendered = render(
-            &camera,
-            &Isometry3::identity(),
-            &scene,
-            &RenderSettings::outdoor(1000 + i as u64),
-        )
-        .unwrap();
-        let detections = detector.detect(&rendered.image).unwrap();
-        let view = CalibrationView::from_detections(&board, &detections);
+    let camera = radial_lens();
+    let captured = capture(&camera);
+    for (i, c) in captured.iter().enumerate() {
         println!(
             "view {i:2}: {} tags detected of {} in view",
-            view.len() / 4,
-            rendered.truth.iter().filter(|t| t.in_view).count()
+            c.detections.len(),
+            c.in_view
         );
-        views.push(view);
-        captured.push((rendered.image, detections));
     }
-
+    assert_eq!(captured.len(), VIEWS);
+    let views = detected_views(&captured);
     let first = calibrate(1280, 960, &views, &CalibrationSettings::default()).unwrap();
     report("pass 1 (AprilTag corners)", &first, &camera);
-    let mut refused = 0;
-    let refined_views: Vec<CalibrationView> = captured
-        .iter()
-        .map(|(image, detections)| {
-            let refined: Vec<_> = detections
-                .iter()
-                .filter_map(|d| {
-                    match refine_corners(image, &first.camera, d, &RefineSettings::default()) {
-                        Ok(r) => {
-                            let mut d = d.clone();
-                            d.corners = r.corners;
-                            Some(d)
-                        }
-                        Err(_) => {
-                            refused += 1;
-                            None
-                        }
-                    }
-                })
-                .collect();
-            CalibrationView::from_detections(&board, &refined)
-        })
-        .collect();
+    let (refined_views, refused) = refined_views(&first.camera, &captured);
     println!("{refused} tags could not be refined and were left out");
     let cal = calibrate(1280, 960, &refined_views, &CalibrationSettings::default()).unwrap();
     report("pass 2 (refined corners)", &cal, &camera);

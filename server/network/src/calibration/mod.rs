@@ -15,12 +15,18 @@
 //! the pixels they were detected at, e.g. from AprilTag detections of a [`MarkerBoard`] by
 //! [`CalibrationView::from_detections`].
 //!
+//! 3. [`model_selection`]: which distortion terms the data call for (nested-model tests of the
+//!    candidate fits, the residuals' structure across the image), and [`field_error`]: the
+//!    field error over the image that the intrinsics' covariance implies.
+//!
 //! [`cluster`]: extrinsic calibration of rigidly connected cameras from surveyed markers (paper
 //! §3.2, fig. 6): every camera's world pose and its pose relative to a reference camera, with
 //! their joint covariance, optionally refining the intrinsics against their prior.
 
 pub mod cluster;
+pub mod field_error;
 pub mod intrinsics;
+pub mod model_selection;
 pub mod zhang;
 
 use digsight_vision::{Detection, MarkerBoard};
@@ -31,9 +37,17 @@ pub use cluster::{
     MIN_INTRINSICS_RCOND, ObservationFit, Parameter, ParameterBlock, RefinedIntrinsics,
     RelativePose, SurveyedMarker, UnmatchedTag, calibrate_cluster, observations_from_detections,
 };
+pub use field_error::{
+    FieldErrorReport, FieldPoint, field_difference, field_error, max_field_difference,
+    ray_covariance,
+};
 pub use intrinsics::{
     Calibration, CalibrationSettings, RejectedView, ViewRejection, ViewResiduals, calibrate,
     view_residuals,
+};
+pub use model_selection::{
+    CandidateFit, DistortionModel, ModelSelection, ModelWarning, NestedTest, ResidualStructure,
+    select_distortion_model,
 };
 pub use zhang::{pose_from_homography_k, zhang_intrinsics};
 
