@@ -67,6 +67,7 @@ fn digsight_json(path: &Path, m: &CameraModel) {
         rms_px: Some(0.19),
         views: Vec::new(),
         board: None,
+        model_check: None,
         created: now_rfc3339(),
         digsight_version: digsight_version(),
         source: IntrinsicsSource::Digsight,

@@ -10,6 +10,9 @@ mod common;
 #[path = "../server/app/src/frames.rs"]
 mod frames;
 
+#[path = "../server/network/tests/common/board_views.rs"]
+mod board_views;
+
 // Has its own `allow(dead_code)`; its unit tests come along and run here too.
 #[path = "../server/app/src/calibration_files.rs"]
 mod calibration_files;
@@ -17,27 +20,18 @@ mod calibration_files;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use board_views::{VIEWS, capture, capture_with, clean_supersampled, radial_lens, tangential_lens};
 use calibration_files::{IntrinsicsFile, load_intrinsics};
 use common::{digsight, stderr, stdout};
-use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
-use digsight_vision::{CameraModel, Distortion, MarkerBoard, TagFamily};
+use digsight_vision::CameraModel;
 use image::GrayImage;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 fn true_camera() -> CameraModel {
-    CameraModel::pinhole(1280, 960, 1731.0, 1729.0, 641.3, 478.8).with_distortion(Distortion {
-        k1: -0.20,
-        k2: 0.05,
-        ..Distortion::default()
-    })
+    radial_lens()
 }
 
-/// 6 rows × 8 columns of 40 mm tag36h11 tags with 10 mm gaps, ids from 0.
-fn board() -> MarkerBoard {
-    MarkerBoard::grid(TagFamily::Tag36h11, 6, 8, 0.04, 0.01, 0)
-}
-
-/// The same board as a layout file for `--board`.
+/// The same board as a layout file for `--board`: 6 rows × 8 columns of 40 mm tag36h11 tags with
+/// 10 mm gaps, ids from 0 (`board_views::board`).
 const BOARD_TOML: &str = "\
 family = \"tag36h11\"
 rows = 6
@@ -48,44 +42,12 @@ first_id = 0
 margin = 0.015
 ";
 
-/// T_camera_board for view i: tilts of 20–45° about both board axes with alternating signs,
-/// distances 0.85–1.45 m, and the board centre moved about the image.
-fn view_pose(i: usize) -> Isometry3<f64> {
-    let frac = |k: usize, n: usize| (k % n) as f64 / (n - 1) as f64;
-    let sx = if i.is_multiple_of(2) { 1.0 } else { -1.0 };
-    let sy = if (i / 2).is_multiple_of(2) { 1.0 } else { -1.0 };
-    let ax = sx * (20.0 + 25.0 * frac(i, 4)).to_radians();
-    let ay = sy * (20.0 + 25.0 * frac(i * 3 + 1, 5)).to_radians();
-    let distance = 0.85 + 0.6 * frac(i * 7, 6);
-    let (u, v) = (
-        0.09 * ((i as f64) * 1.3).sin(),
-        0.07 * ((i as f64) * 2.1).cos(),
-    );
-    let rotation = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), ay)
-        * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), ax);
-    Isometry3::from_parts(
-        Translation3::new(u * distance, v * distance, distance),
-        rotation,
-    )
-}
-
-const VIEWS: usize = 18;
-
-fn render_view(i: usize) -> GrayImage {
-    let scene = Scene {
-        markers: vec![PlacedMarker {
-            board: board(),
-            pose: view_pose(i),
-        }],
-    };
-    render(
-        &true_camera(),
-        &Isometry3::identity(),
-        &scene,
-        &RenderSettings::outdoor(1000 + i as u64),
-    )
-    .expect("the view renders")
-    .image
+/// Renders the board's views through `camera` into `dir` as view-NN.png.
+fn write_views(dir: &Path, captured: &[board_views::Captured]) {
+    std::fs::create_dir_all(dir).unwrap();
+    for (i, c) in captured.iter().enumerate() {
+        c.image.save(dir.join(format!("view-{i:02}.png"))).unwrap();
+    }
 }
 
 /// A grey image with a little structure and no tag in it.
@@ -148,14 +110,9 @@ fn assert_failed_writing_nothing(out: &std::process::Output, target: &Path, part
 fn calibrates_rendered_views_end_to_end() {
     let dir = tempfile::tempdir().unwrap();
     let views = dir.path().join("views");
-    std::fs::create_dir(&views).unwrap();
     let board_path = write_board(dir.path());
     let started = Instant::now();
-    for i in 0..VIEWS {
-        render_view(i)
-            .save(views.join(format!("view-{i:02}.png")))
-            .unwrap();
-    }
+    write_views(&views, &capture(&true_camera()));
     println!(
         "rendered {VIEWS} views in {:.1} s",
         started.elapsed().as_secs_f64()
@@ -220,6 +177,15 @@ fn calibrates_rendered_views_end_to_end() {
         file.views.len()
     );
     assert!(rms < 0.3, "RMS {rms} px");
+    // A radial lens: the data keep k1,k2 and find nothing wrong with it.
+    let check = file.model_check.as_ref().expect("a model check");
+    assert_eq!(check.distortion_model, "k1,k2");
+    assert_eq!(check.chosen_by, "data");
+    assert!(check.warnings.is_empty(), "{:?}", check.warnings);
+    assert_eq!(check.candidates.len(), 4);
+    assert_eq!(check.field_error.len(), 10);
+    assert!(!stderr(&out).contains("WARNING"));
+    assert!(stdout(&out).contains("field error"));
     assert_eq!(file.views_used(), VIEWS);
     assert_eq!(file.camera, "left");
     let board = file.board.as_ref().unwrap();
@@ -331,4 +297,66 @@ fn calibrate_intrinsics_checks_its_options_before_working() {
     assert_failed_writing_nothing(&out, &target, &["--sigma-u -1"]);
     let out = calibrate(&board_path, &[&a], &target, &["--distortion", "k1"]);
     assert_failed_writing_nothing(&out, &target, &["--distortion", "k1,k2"]);
+}
+
+/// Issue 15, item 6: through a lens with tangential distortion the command chooses
+/// k1,k2,p1,p2 by itself, and forced to k1,k2 it says loudly, on standard error and in the file,
+/// that the data reject it.
+#[test]
+fn calibrate_intrinsics_chooses_tangential_terms_and_warns_when_k1_k2_is_forced() {
+    let dir = tempfile::tempdir().unwrap();
+    let views = dir.path().join("views");
+    let board_path = write_board(dir.path());
+    let truth = tangential_lens();
+    write_views(
+        &views,
+        &capture_with(|scene, seed| clean_supersampled(&truth, scene, seed)),
+    );
+
+    let out_path = dir.path().join("auto.json");
+    let out = calibrate(&board_path, &[&views], &out_path, &[]);
+    println!("{}", stdout(&out));
+    assert!(out.status.success(), "stderr: {}", stderr(&out));
+    assert!(!stderr(&out).contains("WARNING"), "{}", stderr(&out));
+    let file = IntrinsicsFile::load(&out_path).unwrap();
+    let check = file.model_check.as_ref().unwrap();
+    assert_eq!(check.distortion_model, "k1,k2,p1,p2");
+    assert_eq!(check.chosen_by, "data");
+    assert!(check.warnings.is_empty(), "{:?}", check.warnings);
+    let (est, t) = (file.model.params(), truth.params());
+    let cov = file.covariance.unwrap();
+    for (k, name) in [(2, "cx"), (3, "cy"), (6, "p1"), (7, "p2")] {
+        let z = (est[k] - t[k]) / cov[(k, k)].sqrt();
+        println!("{name}: {:.6} vs {:.6}: {z:+.2}σ", est[k], t[k]);
+        assert!(z.abs() < 3.0, "{name} {z:+.2}σ");
+    }
+    assert_eq!(est[8], 0.0, "k3 is not needed");
+    let field: Vec<_> = check.field_error.iter().map(|p| p.place.as_str()).collect();
+    assert!(field.contains(&"top-left corner") && field.contains(&"worst"));
+
+    let forced_path = dir.path().join("forced.json");
+    let out = calibrate(
+        &board_path,
+        &[&views],
+        &forced_path,
+        &["--distortion", "k1,k2"],
+    );
+    println!("{}", stdout(&out));
+    let err = stderr(&out);
+    assert!(out.status.success(), "stderr: {err}");
+    assert!(
+        err.contains("WARNING: the data reject the forced distortion model k1,k2"),
+        "{err}"
+    );
+    let file = IntrinsicsFile::load(&forced_path).unwrap();
+    let check = file.model_check.as_ref().unwrap();
+    assert_eq!(check.distortion_model, "k1,k2");
+    assert_eq!(check.chosen_by, "forced");
+    assert_eq!(check.selected, "k1,k2,p1,p2");
+    assert!(
+        check.warnings[0].contains("reject the forced distortion model k1,k2"),
+        "{:?}",
+        check.warnings
+    );
+    assert_eq!(file.model.distortion.p1, 0.0);
 }

@@ -9,7 +9,9 @@
 //!   `{fx, fy, cx, cy, k1, k2, p1, p2, k3}` (px; (0, 0) at the centre of the top-left pixel),
 //!   their 9×9 `covariance` in that order (zero rows for fixed parameters), `sigma_px`,
 //!   `rms_px`, `views_used`, per image `views` `{image, used, rms_px, rejected}`, the `board`
-//!   layout, `created` (RFC 3339 UTC) and `digsight_version`.
+//!   layout, an optional `model_check` (how the distortion model was chosen, every candidate's
+//!   fit and test, the field error and any warnings), `created` (RFC 3339 UTC) and
+//!   `digsight_version`.
 //! - `kind = "cluster"` ([`ClusterFile`]): the `reference` camera, each camera's
 //!   `pose_in_reference` and its 6×6 `covariance`, optional refined `intrinsics`, `rms_px`,
 //!   `observations`, `markers`, `created`, `digsight_version`.
@@ -58,7 +60,8 @@ pub use cluster::{CameraIntrinsics, ClusterCamera, ClusterFile};
 pub use common::{FORMAT_VERSION, digsight_version, now_rfc3339};
 #[allow(unused_imports)]
 pub use intrinsics::{
-    BoardRecord, IntrinsicsCovariance, IntrinsicsFile, IntrinsicsSource, ViewRecord,
+    BoardRecord, CandidateRecord, FieldPointRecord, IntrinsicsCovariance, IntrinsicsFile,
+    IntrinsicsSource, ModelCheckRecord, NestedTestRecord, ViewRecord,
 };
 #[allow(unused_imports)]
 pub use stick::{Potentiometer, StickFile, Teeth, Tooth};

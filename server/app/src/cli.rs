@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};
+use digsight_network::calibration::DistortionModel;
 use digsight_vision::TagFamily;
 
 #[derive(Debug, Parser)]
@@ -257,8 +258,10 @@ pub struct CalibrateIntrinsicsArgs {
     /// Corner noise σ_u for the covariance, pixels (default: estimated from the residuals).
     #[arg(long, allow_negative_numbers = true)]
     pub sigma_u: Option<f64>,
-    /// Distortion terms to estimate; the others are held at zero.
-    #[arg(long, value_enum, default_value = "k1,k2")]
+    /// Distortion terms to estimate; the others are held at zero. `auto` (the default) fits
+    /// every model and chooses from the data (nested χ² tests at p < 0.001, then BIC); naming a
+    /// model forces it, with a warning when the data reject it.
+    #[arg(long, value_enum, default_value = "auto")]
     pub distortion: DistortionTerms,
     /// Tag family of the printed board, when it differs from the layout's `family` (same
     /// geometry, other codes).
@@ -269,6 +272,9 @@ pub struct CalibrateIntrinsicsArgs {
 /// Which of OpenCV's `k1, k2, p1, p2, k3` a calibration estimates.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum DistortionTerms {
+    /// Chosen from the data among the four models below.
+    #[value(name = "auto")]
+    Auto,
     #[value(name = "k1,k2")]
     K1K2,
     #[value(name = "k1,k2,k3")]
@@ -281,13 +287,14 @@ pub enum DistortionTerms {
 }
 
 impl DistortionTerms {
-    /// `CalibrationSettings::free_distortion`: which of `[k1, k2, p1, p2, k3]` are free.
-    pub fn free(self) -> [bool; 5] {
+    /// The forced model, None for `auto`.
+    pub fn forced(self) -> Option<DistortionModel> {
         match self {
-            DistortionTerms::K1K2 => [true, true, false, false, false],
-            DistortionTerms::K1K2K3 => [true, true, false, false, true],
-            DistortionTerms::K1K2P1P2 => [true, true, true, true, false],
-            DistortionTerms::All5 => [true; 5],
+            DistortionTerms::Auto => None,
+            DistortionTerms::K1K2 => Some(DistortionModel::K1K2),
+            DistortionTerms::K1K2K3 => Some(DistortionModel::K1K2K3),
+            DistortionTerms::K1K2P1P2 => Some(DistortionModel::K1K2P1P2),
+            DistortionTerms::All5 => Some(DistortionModel::All5),
         }
     }
 }

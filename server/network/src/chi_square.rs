@@ -191,7 +191,7 @@ mod tests {
     #[test]
     fn the_upper_tail_keeps_its_digits_far_out() {
         // χ²(2): P(X ≥ x) = e^{−x/2}, also where 1 − CDF is 0.
-        for &x in &[0.5, 3.0, 80.0, 400.0, 1400.0] {
+        for x in [0.5f64, 3.0, 80.0, 400.0, 1400.0] {
             let expected = (-0.5 * x).exp();
             let got = chi_square_sf(2.0, x);
             assert!(

@@ -108,6 +108,85 @@ fn check_positive(field: &str, v: f64) -> FieldResult<()> {
     }
 }
 
+/// How the distortion model was chosen, what the data say of it, and the field error its
+/// covariance implies (`digsight calibrate intrinsics`, README "Choosing the distortion model").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelCheckRecord {
+    /// The distortion terms of `intrinsics`, e.g. `"k1,k2,p1,p2"`.
+    pub distortion_model: String,
+    /// `"data"` (chosen by the tests) or `"forced"` (`--distortion`).
+    pub chosen_by: String,
+    /// What the data choose; differs from `distortion_model` only when forced.
+    pub selected: String,
+    /// Significance of the nested-model and residual-structure tests.
+    pub significance: f64,
+    pub candidates: Vec<CandidateRecord>,
+    pub tests: Vec<NestedTestRecord>,
+    /// The 1σ field error of `intrinsics` at the centre, edge midpoints, corners and the worst
+    /// place of the image.
+    pub field_error: Vec<FieldPointRecord>,
+    /// Empty when nothing is wrong; otherwise each names its evidence.
+    pub warnings: Vec<String>,
+}
+
+/// One candidate model's fit on the same views.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CandidateRecord {
+    pub model: String,
+    pub rms_px: f64,
+    /// √(Σr² / (m − n)), px.
+    pub sigma_hat_px: f64,
+    pub bic: f64,
+    /// Residual structure over the image's cells: χ², its dof and p-value, the worst cell's
+    /// mean residual (px).
+    pub cells_chi2: f64,
+    pub cells_dof: usize,
+    pub cells_p_value: f64,
+    pub worst_cell_mean_px: f64,
+    /// Views the richest model used that this one lost to the RMS limit.
+    pub lost_views: Vec<usize>,
+}
+
+/// A nested-model test: `richer` against `simpler`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NestedTestRecord {
+    pub simpler: String,
+    pub richer: String,
+    pub chi2: f64,
+    pub dof: usize,
+    pub p_value: f64,
+    /// How far apart the two fits put the same ray, at most (px), and the simpler fit's 1σ
+    /// field error there.
+    pub max_difference_px: f64,
+    pub simpler_sigma_px: f64,
+}
+
+/// The 1σ pixel ellipse of a ray at one place of the image.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FieldPointRecord {
+    pub place: String,
+    /// Pixel, (0, 0) at the centre of the top-left pixel.
+    pub u: f64,
+    pub v: f64,
+    pub sigma_major_px: f64,
+    pub sigma_minor_px: f64,
+}
+
+impl ModelCheckRecord {
+    fn check(&self) -> FieldResult<()> {
+        for (i, p) in self.field_error.iter().enumerate() {
+            let field = format!("model_check.field_error[{i}]");
+            check_non_negative(&format!("{field}.sigma_major_px"), p.sigma_major_px)?;
+            check_non_negative(&format!("{field}.sigma_minor_px"), p.sigma_minor_px)?;
+        }
+        Ok(())
+    }
+}
+
 /// One camera's intrinsics and how well they are known.
 #[derive(Debug, Clone, PartialEq)]
 pub struct IntrinsicsFile {
@@ -122,6 +201,8 @@ pub struct IntrinsicsFile {
     pub rms_px: Option<f64>,
     pub views: Vec<ViewRecord>,
     pub board: Option<BoardRecord>,
+    /// digsight's own calibrations since the model check; None for older files and imports.
+    pub model_check: Option<ModelCheckRecord>,
     /// RFC 3339 UTC; for an import, the YAML file's modification time.
     pub created: String,
     pub digsight_version: String,
@@ -145,6 +226,8 @@ struct RawIntrinsicsFile {
     views_used: usize,
     views: Vec<ViewRecord>,
     board: Option<BoardRecord>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    model_check: Option<ModelCheckRecord>,
     created: String,
     digsight_version: String,
 }
@@ -211,6 +294,7 @@ impl IntrinsicsFile {
             views_used: self.views_used(),
             views: self.views.clone(),
             board: self.board.clone(),
+            model_check: self.model_check.clone(),
             created: self.created.clone(),
             digsight_version: self.digsight_version.clone(),
         }
@@ -235,6 +319,9 @@ fn from_raw(raw: &RawIntrinsicsFile) -> FieldResult<IntrinsicsFile> {
     if let Some(board) = &raw.board {
         board.check()?;
     }
+    if let Some(check) = &raw.model_check {
+        check.check()?;
+    }
     check_rfc3339_utc("created", &raw.created)?;
     Ok(IntrinsicsFile {
         camera: raw.camera.clone(),
@@ -244,6 +331,7 @@ fn from_raw(raw: &RawIntrinsicsFile) -> FieldResult<IntrinsicsFile> {
         rms_px: raw.rms_px,
         views: raw.views.clone(),
         board: raw.board.clone(),
+        model_check: raw.model_check.clone(),
         created: raw.created.clone(),
         digsight_version: raw.digsight_version.clone(),
         source: IntrinsicsSource::Digsight,

@@ -65,10 +65,48 @@ fn intrinsics_file() -> IntrinsicsFile {
             gap: 0.01,
             first_id: 0,
         }),
+        model_check: Some(model_check()),
         created: "2026-12-13T14:25:00Z".into(),
         digsight_version: digsight_version(),
         source: IntrinsicsSource::Digsight,
         path: None,
+    }
+}
+
+fn model_check() -> ModelCheckRecord {
+    ModelCheckRecord {
+        distortion_model: "k1,k2,p1,p2".into(),
+        chosen_by: "data".into(),
+        selected: "k1,k2,p1,p2".into(),
+        significance: 1e-3,
+        candidates: vec![CandidateRecord {
+            model: "k1,k2".into(),
+            rms_px: 0.072,
+            sigma_hat_px: 0.0513,
+            bic: -39545.9,
+            cells_chi2: 118.0,
+            cells_dof: 58,
+            cells_p_value: 5.5e-6,
+            worst_cell_mean_px: 0.06,
+            lost_views: vec![],
+        }],
+        tests: vec![NestedTestRecord {
+            simpler: "k1,k2".into(),
+            richer: "k1,k2,p1,p2".into(),
+            chi2: 297.1,
+            dof: 2,
+            p_value: 3.1e-65,
+            max_difference_px: 4.13,
+            simpler_sigma_px: 0.263,
+        }],
+        field_error: vec![FieldPointRecord {
+            place: "centre".into(),
+            u: 639.5,
+            v: 479.5,
+            sigma_major_px: 0.2,
+            sigma_minor_px: 0.1,
+        }],
+        warnings: vec!["a warning".into()],
     }
 }
 
@@ -169,6 +207,7 @@ fn calibration_intrinsics_file_round_trips_exactly() {
     assert_eq!(back.covariance, file.covariance);
     assert_eq!(back.views, file.views);
     assert_eq!(back.board, file.board);
+    assert_eq!(back.model_check, file.model_check);
     assert_eq!(back.views_used(), 1);
     assert_eq!(back.path.as_deref(), Some(path.as_path()));
     assert!(back.covariance_warning().is_none());
@@ -448,6 +487,25 @@ fn calibration_cluster_and_stick_errors_name_the_field() {
             "kind: the file is a \"stick\" file, expected \"cluster\"",
         ],
     );
+}
+
+#[test]
+fn calibration_intrinsics_model_check_is_optional_and_checked() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("left.json");
+    let mut file = intrinsics_file();
+    file.model_check = None;
+    file.save(&path).unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    assert!(!text.contains("model_check"), "{text}");
+    assert_eq!(IntrinsicsFile::load(&path).unwrap().model_check, None);
+
+    let mut file = intrinsics_file();
+    if let Some(c) = file.model_check.as_mut() {
+        c.field_error[0].sigma_major_px = -1.0;
+    }
+    let e = err_text(file.save(&path));
+    assert_mentions(&e, &["model_check.field_error[0].sigma_major_px"]);
 }
 
 #[test]

@@ -71,6 +71,7 @@ pub fn import_yaml(
         rms_px: imported.rms_px,
         views: Vec::new(),
         board: None,
+        model_check: None,
         created: modified_time(path),
         digsight_version: digsight_version(),
         source: imported.source,

@@ -4,13 +4,20 @@
 //! the first calibrates from AprilTag's own corners; the second re-fits every tag's corners with
 //! `refine_corners` through the first pass's camera (straight edges need a camera model) and
 //! calibrates again. The second pass is the result.
+//!
+//! Each pass fits every distortion model and chooses from the data (`--distortion auto`, the
+//! default) or keeps the one named, warning when the data reject it
+//! (`digsight_network::calibration::model_selection`). The report gives every candidate's fit,
+//! the tests between them, and the field error the result's covariance implies over the image;
+//! warnings go to standard error and into the file's `model_check`.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use digsight_network::calibration::model_selection::SIGNIFICANCE;
 use digsight_network::calibration::{
-    Calibration, CalibrationError, CalibrationSettings, CalibrationView, RejectedView,
-    ViewRejection, calibrate,
+    Calibration, CalibrationError, CalibrationSettings, CalibrationView, DistortionModel,
+    ModelSelection, RejectedView, ViewRejection, select_distortion_model,
 };
 use digsight_vision::image_io::load_gray;
 use digsight_vision::{
@@ -25,7 +32,8 @@ use super::{find_images, list_paths, progress_bar};
 use crate::board_layout::BoardLayout;
 use crate::calibration_files::intrinsics::check_camera_name;
 use crate::calibration_files::{
-    BoardRecord, IntrinsicsFile, IntrinsicsSource, ViewRecord, digsight_version, now_rfc3339,
+    BoardRecord, CandidateRecord, FieldPointRecord, IntrinsicsFile, IntrinsicsSource,
+    ModelCheckRecord, NestedTestRecord, ViewRecord, digsight_version, now_rfc3339,
 };
 use crate::cli::CalibrateIntrinsicsArgs;
 
@@ -40,17 +48,25 @@ pub struct Captured {
 
 /// Both passes' results.
 pub struct TwoPass {
-    pub first: Calibration,
-    pub second: Calibration,
+    pub first: ModelSelection,
+    pub second: ModelSelection,
     /// The second pass's views (refined corners).
     pub views: Vec<CalibrationView>,
     /// Tags whose corners could not be refined and were left out of the second pass.
     pub refused: usize,
 }
 
+impl TwoPass {
+    /// The result: the second pass's calibration with the chosen (or forced) model.
+    pub fn calibration(&self) -> &Calibration {
+        &self.second.result().calibration
+    }
+}
+
 pub fn run(args: &CalibrateIntrinsicsArgs) -> anyhow::Result<()> {
     check_camera_name("--camera", &args.camera).map_err(|e| anyhow::anyhow!("{e}"))?;
     let settings = calibration_settings(args)?;
+    let forced = args.distortion.forced();
     check_out_path(&args.out)?;
     let layout = BoardLayout::load(&args.board)?;
     let board = board_with_family(&layout, args.family)?;
@@ -59,11 +75,22 @@ pub fn run(args: &CalibrateIntrinsicsArgs) -> anyhow::Result<()> {
     let (width, height) = common_size(&images, &captured)?;
     check_board_seen(&images, &captured, &board)?;
     let refine_bar = progress_bar(images.len(), "refining");
-    let result = calibrate_two_pass(width, height, &board, &captured, &settings, &refine_bar);
+    let result = calibrate_two_pass(
+        width,
+        height,
+        &board,
+        &captured,
+        &settings,
+        forced,
+        &refine_bar,
+    );
     refine_bar.finish_and_clear();
     let result = result.map_err(|e| explain_failure(e, &images))?;
     let file = intrinsics_file(args, &layout, &board, &images, &result);
     print_summary(&file, &result, &captured, &board);
+    for w in &result.second.warnings {
+        eprintln!("WARNING: {w}");
+    }
     file.save(&args.out)?;
     println!("wrote {}", args.out.display());
     Ok(())
@@ -76,7 +103,6 @@ fn calibration_settings(args: &CalibrateIntrinsicsArgs) -> anyhow::Result<Calibr
         bail!("--sigma-u {s}: expected a positive number of pixels");
     }
     Ok(CalibrationSettings {
-        free_distortion: args.distortion.free(),
         sigma_px: args.sigma_u,
         ..CalibrationSettings::default()
     })
@@ -247,22 +273,23 @@ pub fn refine_views(
 }
 
 /// Calibrates from AprilTag's corners, refines the corners through that camera, and calibrates
-/// again from the refined ones.
+/// again from the refined ones; each pass chooses the distortion model (or keeps `forced`).
 pub fn calibrate_two_pass(
     width: u32,
     height: u32,
     board: &MarkerBoard,
     captured: &[Captured],
     settings: &CalibrationSettings,
+    forced: Option<DistortionModel>,
     bar: &ProgressBar,
 ) -> Result<TwoPass, CalibrationError> {
     let views: Vec<CalibrationView> = captured
         .iter()
         .map(|c| CalibrationView::from_detections(board, &c.detections))
         .collect();
-    let first = calibrate(width, height, &views, settings)?;
-    let (views, refused) = refine_views(board, &first.camera, captured, bar);
-    let second = calibrate(width, height, &views, settings)?;
+    let first = select_distortion_model(width, height, &views, settings, forced)?;
+    let (views, refused) = refine_views(board, &first.result().calibration.camera, captured, bar);
+    let second = select_distortion_model(width, height, &views, settings, forced)?;
     Ok(TwoPass {
         first,
         second,
@@ -326,7 +353,7 @@ fn intrinsics_file(
     images: &[PathBuf],
     result: &TwoPass,
 ) -> IntrinsicsFile {
-    let cal = &result.second;
+    let cal = result.calibration();
     let views = images
         .iter()
         .enumerate()
@@ -350,10 +377,64 @@ fn intrinsics_file(
         rms_px: Some(cal.rms_px),
         views,
         board: Some(BoardRecord::from_board(board, layout.first_id)),
+        model_check: Some(model_check(&result.second)),
         created: now_rfc3339(),
         digsight_version: digsight_version(),
         source: IntrinsicsSource::Digsight,
         path: None,
+    }
+}
+
+/// The file's record of the model choice, the candidates, the tests and the field error.
+fn model_check(s: &ModelSelection) -> ModelCheckRecord {
+    let result = s.result();
+    let field = &result.field;
+    ModelCheckRecord {
+        distortion_model: s.model().name().into(),
+        chosen_by: if s.forced.is_some() { "forced" } else { "data" }.into(),
+        selected: s.selected.name().into(),
+        significance: SIGNIFICANCE,
+        candidates: s
+            .candidates
+            .iter()
+            .map(|c| CandidateRecord {
+                model: c.model.name().into(),
+                rms_px: c.calibration.rms_px,
+                sigma_hat_px: c.sigma_hat_px,
+                bic: c.bic,
+                cells_chi2: c.structure.chi2,
+                cells_dof: c.structure.dof,
+                cells_p_value: c.structure.p_value,
+                worst_cell_mean_px: c.structure.worst_cell_mean_px,
+                lost_views: c.lost_views.clone(),
+            })
+            .collect(),
+        tests: s
+            .tests
+            .iter()
+            .map(|t| NestedTestRecord {
+                simpler: t.simpler.name().into(),
+                richer: t.richer.name().into(),
+                chi2: t.chi2,
+                dof: t.dof,
+                p_value: t.p_value,
+                max_difference_px: t.max_difference_px,
+                simpler_sigma_px: t.simpler_sigma_there_px,
+            })
+            .collect(),
+        field_error: field
+            .points
+            .iter()
+            .chain(std::iter::once(&field.worst))
+            .map(|p| FieldPointRecord {
+                place: p.label.into(),
+                u: p.pixel.x,
+                v: p.pixel.y,
+                sigma_major_px: p.sigma_major_px,
+                sigma_minor_px: p.sigma_minor_px,
+            })
+            .collect(),
+        warnings: s.warnings.iter().map(|w| w.to_string()).collect(),
     }
 }
 
@@ -363,7 +444,7 @@ fn print_summary(
     captured: &[Captured],
     board: &MarkerBoard,
 ) {
-    let (first, cal) = (&result.first, &result.second);
+    let (first, cal) = (&result.first.result().calibration, result.calibration());
     println!(
         "pass 1 (AprilTag corners): RMS {:.3} px over {} corners",
         first.rms_px, first.corners
@@ -402,6 +483,85 @@ fn print_summary(
     }
     println!();
     print_parameters(file, cal);
+    println!();
+    print_model_selection(&result.second);
+    println!();
+    print_field_error(&result.second);
+}
+
+fn print_model_selection(s: &ModelSelection) {
+    match s.forced {
+        None => println!(
+            "distortion model {}: chosen from the data (nested χ² tests at p < {SIGNIFICANCE}, \
+             then BIC)",
+            s.selected
+        ),
+        Some(f) => println!(
+            "distortion model {f}: forced by --distortion (the data choose {})",
+            s.selected
+        ),
+    }
+    println!(
+        "  {:<15} {:>8} {:>8} {:>11} {:>14} {:>9} {:>10}",
+        "model", "RMS px", "σ̂ px", "BIC", "cells χ²/dof", "p", "worst px"
+    );
+    for c in &s.candidates {
+        let st = &c.structure;
+        let lost = if c.lost_views.is_empty() {
+            String::new()
+        } else {
+            format!("  loses views {:?}", c.lost_views)
+        };
+        println!(
+            "  {:<15} {:>8.4} {:>8.4} {:>11.1} {:>14} {:>9.1e} {:>10.4}{lost}",
+            c.model.name(),
+            c.calibration.rms_px,
+            c.sigma_hat_px,
+            c.bic,
+            format!("{:.1}/{}", st.chi2, st.dof),
+            st.p_value,
+            st.worst_cell_mean_px
+        );
+    }
+    for (m, e) in &s.failed {
+        println!("  {:<15} failed: {e}", m.name());
+    }
+    for t in &s.tests {
+        println!(
+            "  {} → {}: χ² {:.1} on {} (p {:.1e}){}; the fits differ by up to {:.3} px ({:.1}σ \
+             of {}'s field error there)",
+            t.simpler,
+            t.richer,
+            t.chi2,
+            t.dof,
+            t.p_value,
+            if t.rejects_simpler() {
+                format!(", rejects {}", t.simpler)
+            } else {
+                String::new()
+            },
+            t.max_difference_px,
+            t.max_difference_px / t.simpler_sigma_there_px.max(f64::MIN_POSITIVE),
+            t.simpler
+        );
+    }
+    for w in &s.warnings {
+        println!("WARNING: {w}");
+    }
+}
+
+fn print_field_error(s: &ModelSelection) {
+    let field = &s.result().field;
+    println!(
+        "field error (1σ of a ray, from the intrinsics' covariance; semi-axes of its pixel \
+         ellipse):"
+    );
+    for p in field.points.iter().chain(std::iter::once(&field.worst)) {
+        println!(
+            "  {:<20} ({:>6.1}, {:>5.1})  {:.3} × {:.3} px",
+            p.label, p.pixel.x, p.pixel.y, p.sigma_major_px, p.sigma_minor_px
+        );
+    }
 }
 
 fn plural(n: usize, what: &str) -> String {
