@@ -22,7 +22,7 @@ use digsight_vision::render::{Rendered, Scene};
 /// Both passes; the second pass's selection and the views it was made on.
 fn two_pass(
     truth: &CameraModel,
-    render: fn(&CameraModel, &Scene, u64) -> Rendered,
+    render: RenderFn,
     forced: Option<DistortionModel>,
 ) -> (ModelSelection, Vec<CalibrationView>) {
     let captured = capture_with(|scene, seed| render(truth, scene, seed));
@@ -118,7 +118,10 @@ fn worst_sigmas(c: &CandidateFit, truth: &CameraModel) -> f64 {
         .fold(0.0, f64::max)
 }
 
-const RENDERERS: [(&str, fn(&CameraModel, &Scene, u64) -> Rendered); 2] = [
+/// A renderer of a scene through a camera, with a seed.
+type RenderFn = fn(&CameraModel, &Scene, u64) -> Rendered;
+
+const RENDERERS: [(&str, RenderFn); 2] = [
     ("supersampling renderer", clean_supersampled),
     ("analytic renderer", clean_analytic),
 ];

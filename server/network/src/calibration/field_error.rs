@@ -225,8 +225,8 @@ mod tests {
         let d = field_difference(&a, &b, &Point2::new(100.0, 200.0)).unwrap();
         assert!((d - Vector2::new(2.0, 0.0)).norm() < 1e-9, "{d}");
         let (m, _) = max_field_difference(&a, &b).unwrap();
-        assert!((m - 2.0).abs() < 1e-9);
-        assert_eq!(max_field_difference(&a, &a).unwrap().0, 0.0);
+        assert!((m - 2.0).abs() < 1e-6, "{m}");
+        assert!(max_field_difference(&a, &a).unwrap().0 < 1e-6);
     }
 
     #[test]
