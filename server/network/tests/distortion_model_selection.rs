@@ -66,18 +66,7 @@ fn report(title: &str, s: &ModelSelection, truth: &CameraModel) {
         );
     }
     for t in &s.tests {
-        println!(
-            "  {} vs {}: χ² {:.1} on {} (p {:.1e}); differ by {:.3} px at ({:.0}, {:.0}), {:.3} px 1σ there",
-            t.simpler,
-            t.richer,
-            t.chi2,
-            t.dof,
-            t.p_value,
-            t.max_difference_px,
-            t.max_difference_at.x,
-            t.max_difference_at.y,
-            t.simpler_sigma_there_px
-        );
+        println!("  {t}");
     }
     for c in &s.candidates {
         let (e, t, sd) = (
@@ -197,10 +186,14 @@ fn a_tangential_lens_gets_the_tangential_terms_and_a_forced_k1_k2_is_warned_of()
         );
         assert!(messages[0].contains("reject the forced distortion model k1,k2"));
         assert!(
-            forced
-                .warnings
-                .iter()
-                .any(|w| matches!(w, ModelWarning::StructuredResiduals { model: K1K2, .. })),
+            forced.warnings.iter().any(|w| matches!(
+                w,
+                ModelWarning::StructuredResiduals {
+                    model: K1K2,
+                    remedy: Some(K1K2P1P2),
+                    ..
+                }
+            )),
             "{messages:?}"
         );
     }

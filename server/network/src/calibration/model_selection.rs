@@ -164,6 +164,28 @@ pub struct NestedTest {
     pub simpler_sigma_there_px: f64,
 }
 
+impl std::fmt::Display for NestedTest {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} → {}: χ² {:.1} on {} more terms (p {:.1e}); the fits put the same ray up to {:.3} \
+             px apart (at pixel ({:.0}, {:.0})), where {} states a 1σ field error of {:.3} px \
+             ({:.1}σ)",
+            self.simpler,
+            self.richer,
+            self.chi2,
+            self.dof,
+            self.p_value,
+            self.max_difference_px,
+            self.max_difference_at.x,
+            self.max_difference_at.y,
+            self.simpler,
+            self.simpler_sigma_there_px,
+            self.max_difference_px / self.simpler_sigma_there_px.max(f64::MIN_POSITIVE),
+        )
+    }
+}
+
 impl NestedTest {
     /// Whether the data reject `simpler` in favour of `richer` at [`SIGNIFICANCE`].
     pub fn rejects_simpler(&self) -> bool {
@@ -185,10 +207,12 @@ pub enum ModelWarning {
         forced: DistortionModel,
         views: Vec<usize>,
     },
-    /// The result's residuals are structured across the image.
+    /// The result's residuals are structured across the image; `remedy` is a candidate whose
+    /// residuals are not (None: no candidate describes this lens).
     StructuredResiduals {
         model: DistortionModel,
         structure: ResidualStructure,
+        remedy: Option<DistortionModel>,
     },
 }
 
@@ -198,22 +222,11 @@ impl std::fmt::Display for ModelWarning {
             ModelWarning::ForcedModelRejected {
                 forced,
                 selected,
-                test: t,
+                test,
             } => write!(
                 f,
-                "the data reject the forced distortion model {forced}: {} lowers the residuals by \
-                 χ² {:.1} on {} more terms (p {:.1e} < {SIGNIFICANCE}); the two put the same ray \
-                 up to {:.2} px apart (at pixel ({:.0}, {:.0})), where {forced} states a 1σ field \
-                 error of {:.3} px ({:.0}σ); the data choose {selected}",
-                t.richer,
-                t.chi2,
-                t.dof,
-                t.p_value,
-                t.max_difference_px,
-                t.max_difference_at.x,
-                t.max_difference_at.y,
-                t.simpler_sigma_there_px,
-                t.max_difference_px / t.simpler_sigma_there_px.max(f64::MIN_POSITIVE),
+                "the data reject the forced distortion model {forced} (p < {SIGNIFICANCE}): \
+                 {test}; the data choose {selected}"
             ),
             ModelWarning::ForcedModelLosesViews { forced, views } => write!(
                 f,
@@ -224,19 +237,23 @@ impl std::fmt::Display for ModelWarning {
             ModelWarning::StructuredResiduals {
                 model,
                 structure: s,
+                remedy,
             } => write!(
                 f,
                 "the residuals of {model} are structured across the image: cell means give χ² \
                  {:.1} on {} dof (p {:.1e} < {SIGNIFICANCE}); the worst cell, around pixel \
-                 ({:.0}, {:.0}), is off by {:.3} px on average over {} corners; no candidate \
-                 distortion model describes this lens",
+                 ({:.0}, {:.0}), is off by {:.3} px on average over {} corners; {}",
                 s.chi2,
                 s.dof,
                 s.p_value,
                 s.worst_cell.x,
                 s.worst_cell.y,
                 s.worst_cell_mean_px,
-                s.worst_cell_corners
+                s.worst_cell_corners,
+                match remedy {
+                    Some(m) => format!("{m} leaves no such pattern"),
+                    None => "no candidate distortion model describes this lens".into(),
+                }
             ),
         }
     }
@@ -365,9 +382,14 @@ pub fn select_distortion_model(
         .find(|c| c.model == model)
         .expect("the result is a candidate");
     if result.structure.is_structured() {
+        let remedy = candidates
+            .iter()
+            .find(|c| c.model == selected && !c.structure.is_structured())
+            .map(|c| c.model);
         warnings.push(ModelWarning::StructuredResiduals {
             model,
             structure: result.structure.clone(),
+            remedy,
         });
     }
     Ok(ModelSelection {

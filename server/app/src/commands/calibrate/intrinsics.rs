@@ -527,23 +527,12 @@ fn print_model_selection(s: &ModelSelection) {
         println!("  {:<15} failed: {e}", m.name());
     }
     for t in &s.tests {
-        println!(
-            "  {} → {}: χ² {:.1} on {} (p {:.1e}){}; the fits differ by up to {:.3} px ({:.1}σ \
-             of {}'s field error there)",
-            t.simpler,
-            t.richer,
-            t.chi2,
-            t.dof,
-            t.p_value,
-            if t.rejects_simpler() {
-                format!(", rejects {}", t.simpler)
-            } else {
-                String::new()
-            },
-            t.max_difference_px,
-            t.max_difference_px / t.simpler_sigma_there_px.max(f64::MIN_POSITIVE),
-            t.simpler
-        );
+        let verdict = if t.rejects_simpler() {
+            format!("rejects {}", t.simpler)
+        } else {
+            "not significant".into()
+        };
+        println!("  {verdict}: {t}");
     }
     for w in &s.warnings {
         println!("WARNING: {w}");
