@@ -258,67 +258,78 @@ pub fn render_linear(
     let reach = kernel.reach();
     let reach_px = reach as f64 * h;
 
-    // Pixels any board's light can reach: its polygons' box grown by the PSF's reach.
-    let mut lo = [f64::INFINITY; 2];
-    let mut hi = [f64::NEG_INFINITY; 2];
-    for p in boards.iter().flat_map(|b| b.plate.iter()) {
-        lo = [lo[0].min(p.x), lo[1].min(p.y)];
-        hi = [hi[0].max(p.x), hi[1].max(p.y)];
-    }
-    let span = |lo: f64, hi: f64, n: usize| -> Option<(usize, usize)> {
-        let a = (lo - reach_px - 0.5).ceil().max(0.0);
-        let b = (hi + reach_px + 0.5).floor().min(n as f64 - 1.0);
-        (a.is_finite() && b.is_finite() && a <= b).then_some((a as usize, b as usize + 1))
-    };
     let truth = truth(camera, t_world_camera, scene);
-    let (Some((u0, u1)), Some((v0, v1))) = (span(lo[0], hi[0], width), span(lo[1], hi[1], height))
-    else {
-        return Ok(LinearRender {
-            width,
-            height,
-            signal,
-            truth,
-        });
-    };
-    // Sub-cell grid: the output pixels plus the kernel's reach on every side.
-    let grid = Grid {
-        x0: u0 as f64 - 0.5 - reach_px,
-        y0: v0 as f64 - 0.5 - reach_px,
-        cell: h,
-        nx: (u1 - u0) * s + 2 * reach,
-        ny: (v1 - v0) * s + 2 * reach,
-    };
-    let cells = grid.nx * grid.ny;
-    let mut light = vec![settings.background_reflectance; cells];
-    let mut plate = vec![0.0; cells];
-    let mut black = vec![0.0; cells];
-    for board in &boards {
-        plate.fill(0.0);
-        black.fill(0.0);
-        polygon::accumulate(&board.plate, &grid, 1.0, &mut plate);
-        for cell in &board.black_cells {
-            polygon::accumulate(cell, &grid, 1.0, &mut black);
-        }
-        let face = if board.front_facing {
-            settings.white_reflectance
-        } else {
-            settings.back_reflectance
-        };
-        for ((l, &a), &b) in light.iter_mut().zip(&plate).zip(&black) {
-            *l = *l * (1.0 - a) + face * (a - b) + settings.black_reflectance * b;
+    // Pixels a board's light can reach: its plate's box grown by the PSF's reach. Boards whose
+    // boxes meet are drawn together (the nearer covers the farther); the others each on a grid
+    // of their own, so two small tags far apart do not cost the whole image between them.
+    let boxes: Vec<Option<PixelBox>> = boards
+        .iter()
+        .map(|b| PixelBox::around(&b.plate, reach_px, width, height))
+        .collect();
+    let mut clusters: Vec<(PixelBox, Vec<usize>)> = boxes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, b)| b.map(|b| (b, vec![i])))
+        .collect();
+    let mut merged = true;
+    while merged {
+        merged = false;
+        'pairs: for i in 0..clusters.len() {
+            for j in i + 1..clusters.len() {
+                if clusters[i].0.meets(&clusters[j].0, reach_px) {
+                    let (other, members) = clusters.swap_remove(j);
+                    clusters[i].0 = clusters[i].0.union(&other);
+                    clusters[i].1.extend(members);
+                    merged = true;
+                    break 'pairs;
+                }
+            }
         }
     }
-    let blurred = kernel.apply(&light, grid.nx, grid.ny);
-    let ox = grid.nx - 2 * reach;
-    let inv = 1.0 / (s * s) as f64;
-    for v in v0..v1 {
-        for u in u0..u1 {
-            let (i0, j0) = ((u - u0) * s, (v - v0) * s);
-            let mut sum = 0.0;
-            for j in j0..j0 + s {
-                sum += blurred[j * ox + i0..j * ox + i0 + s].iter().sum::<f64>();
+    for (area, mut members) in clusters {
+        // Far to near within the cluster, as the boards are sorted.
+        members.sort_unstable();
+        let (u0, u1, v0, v1) = (area.u0, area.u1, area.v0, area.v1);
+        // Sub-cell grid: the output pixels plus the kernel's reach on every side.
+        let grid = Grid {
+            x0: u0 as f64 - 0.5 - reach_px,
+            y0: v0 as f64 - 0.5 - reach_px,
+            cell: h,
+            nx: (u1 - u0) * s + 2 * reach,
+            ny: (v1 - v0) * s + 2 * reach,
+        };
+        let cells = grid.nx * grid.ny;
+        let mut light = vec![settings.background_reflectance; cells];
+        let mut plate = vec![0.0; cells];
+        let mut black = vec![0.0; cells];
+        for board in members.iter().map(|&i| &boards[i]) {
+            plate.fill(0.0);
+            black.fill(0.0);
+            polygon::accumulate(&board.plate, &grid, 1.0, &mut plate);
+            for cell in &board.black_cells {
+                polygon::accumulate(cell, &grid, 1.0, &mut black);
             }
-            signal[v * width + u] = sum * inv;
+            let face = if board.front_facing {
+                settings.white_reflectance
+            } else {
+                settings.back_reflectance
+            };
+            for ((l, &a), &b) in light.iter_mut().zip(&plate).zip(&black) {
+                *l = *l * (1.0 - a) + face * (a - b) + settings.black_reflectance * b;
+            }
+        }
+        let blurred = kernel.apply(&light, grid.nx, grid.ny);
+        let ox = grid.nx - 2 * reach;
+        let inv = 1.0 / (s * s) as f64;
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let (i0, j0) = ((u - u0) * s, (v - v0) * s);
+                let mut sum = 0.0;
+                for j in j0..j0 + s {
+                    sum += blurred[j * ox + i0..j * ox + i0 + s].iter().sum::<f64>();
+                }
+                signal[v * width + u] = sum * inv;
+            }
         }
     }
     Ok(LinearRender {
@@ -327,6 +338,54 @@ pub fn render_linear(
         signal,
         truth,
     })
+}
+
+/// A range of output pixels, `u0..u1` × `v0..v1`.
+#[derive(Debug, Clone, Copy)]
+struct PixelBox {
+    u0: usize,
+    u1: usize,
+    v0: usize,
+    v1: usize,
+}
+
+impl PixelBox {
+    /// The pixels whose light the polygon can reach through a PSF of `reach_px`; None if it
+    /// lies outside the image.
+    fn around(polygon: &[Point2<f64>], reach_px: f64, width: usize, height: usize) -> Option<Self> {
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        for p in polygon {
+            lo = [lo[0].min(p.x), lo[1].min(p.y)];
+            hi = [hi[0].max(p.x), hi[1].max(p.y)];
+        }
+        let span = |lo: f64, hi: f64, n: usize| -> Option<(usize, usize)> {
+            let a = (lo - reach_px - 0.5).ceil().max(0.0);
+            let b = (hi + reach_px + 0.5).floor().min(n as f64 - 1.0);
+            (a.is_finite() && b.is_finite() && a <= b).then_some((a as usize, b as usize + 1))
+        };
+        let ((u0, u1), (v0, v1)) = (span(lo[0], hi[0], width)?, span(lo[1], hi[1], height)?);
+        Some(PixelBox { u0, u1, v0, v1 })
+    }
+
+    /// Whether light drawn for one box can reach the other's pixels.
+    fn meets(&self, other: &PixelBox, reach_px: f64) -> bool {
+        let gap = |a0: usize, a1: usize, b0: usize, b1: usize| {
+            (b0 as f64 - a1 as f64).max(a0 as f64 - b1 as f64)
+        };
+        let margin = 2.0 * reach_px + 1.0;
+        gap(self.u0, self.u1, other.u0, other.u1) < margin
+            && gap(self.v0, self.v1, other.v0, other.v1) < margin
+    }
+
+    fn union(&self, other: &PixelBox) -> PixelBox {
+        PixelBox {
+            u0: self.u0.min(other.u0),
+            u1: self.u1.max(other.u1),
+            v0: self.v0.min(other.v0),
+            v1: self.v1.max(other.v1),
+        }
+    }
 }
 
 /// Every board's plate and black cells as image polygons.
