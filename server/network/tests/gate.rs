@@ -516,11 +516,18 @@ fn pass_rate(layout: Layout, distance: f64, corners: Corners, frames: u64) -> (u
 /// claim needs the honest corner error model of issue 15 item 2 and many more frames: see
 /// [`correct_tags_pass_the_gate_at_every_distance`].
 #[test]
-fn correct_tags_in_clean_frames_mostly_pass_the_gate() {
+fn correct_tags_in_clean_frames_pass_the_gate_with_the_papers_model() {
     for distance in [5.0, 10.0, 15.0] {
         for corners in [Corners::Paper, Corners::Refined] {
             let (passed, seen) = pass_rate(Layout::A, distance, corners, 4);
-            assert!(seen > 0 && passed > 0);
+            // The paper's model passes every correct tag (χ² ≤ 0.4). The refined corners are
+            // over-confident on these frames (40–82 % pass, χ² median 11–62): printed, not held,
+            // until issue 15's error model lands; `correct_tags_pass_the_gate_at_every_distance`
+            // holds them to 99.9 %.
+            if corners == Corners::Paper {
+                assert_eq!(passed, seen, "{distance} m, paper's model");
+            }
+            assert!(seen > 0, "{distance} m: no correct tag seen");
         }
     }
 }
