@@ -29,6 +29,7 @@ fn detections(camera: &CameraModel, board: &MarkerBoard, pose: &Isometry3<f64>) 
                 .tag_corners(&tag)
                 .map(|c| camera.project(&(pose * c)).expect("in front") + noise()),
             corner_covariance: None,
+            corner_standing_covariance: None,
         })
         .collect()
 }

@@ -425,6 +425,7 @@ mod tests {
             center: Point2::new(10.0, 10.0),
             corners: [Point2::new(1.0, 2.0); 4],
             corner_covariance: None,
+            corner_standing_covariance: None,
         }
     }
 

@@ -71,6 +71,7 @@ pub fn detect(
                 center,
                 corners,
                 corner_covariance: None,
+                corner_standing_covariance: None,
             }
         })
         .collect()

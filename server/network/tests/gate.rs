@@ -398,6 +398,7 @@ fn mirror_start(scene: &Scene, frame: &Frame, sol: &Solution, camera: NodeId) ->
             center: nalgebra::Point2::origin(),
             corners: o.corners,
             corner_covariance: None,
+            corner_standing_covariance: None,
         })
         .collect();
     let model = scene.net.camera(camera).unwrap();

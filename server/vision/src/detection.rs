@@ -126,6 +126,13 @@ pub struct Detection {
     /// site-wide σ_u describes.
     #[serde(skip)]
     pub corner_covariance: Option<SMatrix<f64, 8, 8>>,
+    /// The part of `corner_covariance` that does not shrink when frames of a static scene are
+    /// averaged: what the refinement's edge model could not explain in the image
+    /// ([`crate::Refined::standing_covariance`]). A single-frame solve uses the whole
+    /// `corner_covariance`; a fit over many frames of one static view must not divide this part
+    /// by the number of frames. None where `corner_covariance` is.
+    #[serde(skip)]
+    pub corner_standing_covariance: Option<SMatrix<f64, 8, 8>>,
 }
 
 /// The AprilTag 3 detector. It owns the C detector and its families and frees them on drop.
@@ -242,6 +249,7 @@ impl Detector {
             center: ours(d.c),
             corners: [ours(d.p[0]), ours(d.p[1]), ours(d.p[2]), ours(d.p[3])],
             corner_covariance: None,
+            corner_standing_covariance: None,
         }
     }
 }

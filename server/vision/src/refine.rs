@@ -111,6 +111,17 @@ pub struct EdgeFit {
     /// Whether the edge comes from the model with the background's step; false when there was
     /// none in reach or the background came out white, and the edge was fitted without it.
     pub background_modelled: bool,
+    /// Depth of the tag's cells across the edge, ideal pixels.
+    pub cell_px: f64,
+    /// RMS of the residuals' structure that is coherent along the edge (the same at the same
+    /// offset across it) and odd about the fitted edge, grey levels: what the edge model does
+    /// not explain and what would move the edge, noise removed ([`coherent_misfit`]).
+    pub misfit_odd: f64,
+    /// The even part of that structure: a profile of the wrong shape (a defocus disk against
+    /// the model's Gaussian), which does not move the edge.
+    pub misfit_even: f64,
+    /// The standing error of the edge's position, σ in ideal pixels ([`standing_error_px`]).
+    pub standing_px: f64,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -120,8 +131,13 @@ pub struct Refined {
     /// Covariance of the corners, px², ordered (u₀, v₀, u₁, v₁, …): propagated from the four edge
     /// fits, so corners that share an edge are correlated — strongly, and negatively along the
     /// edge's normal (an edge fitted a little rotated moves its two ends opposite ways). Scaled
-    /// by `RefineSettings::covariance_scale`.
+    /// by `RefineSettings::covariance_scale`, plus `bias_floor_px` and `standing_covariance`.
+    /// What a solve from this one image should whiten with.
     pub covariance: SMatrix<f64, 8, 8>,
+    /// The part of `covariance` that fresh noise does not change: the edges' standing error,
+    /// from what the edge model could not explain in the image (`EdgeFit::standing_px`). A
+    /// static camera keeps it frame after frame, so averaging frames never shrinks it.
+    pub standing_covariance: SMatrix<f64, 8, 8>,
     pub edges: [EdgeFit; 4],
 }
 
@@ -151,6 +167,7 @@ pub fn refine_detections(
         Ok(r) => {
             d.corners = r.corners;
             d.corner_covariance = Some(r.covariance);
+            d.corner_standing_covariance = Some(r.standing_covariance);
             true
         }
         Err(error) => {
@@ -235,6 +252,10 @@ pub fn refine_corners(
         samples: 0,
         background_step: None,
         background_modelled: false,
+        cell_px: 0.0,
+        misfit_odd: 0.0,
+        misfit_even: 0.0,
+        standing_px: 0.0,
     }; 4];
     let to_image = TagHomography::from_corners(&ideal).ok_or(RefineError::Edge {
         edge: 0,
@@ -295,17 +316,25 @@ pub fn refine_corners(
         }
     }
     let mut lines_cov = SMatrix::<f64, 8, 8>::zeros();
+    // The standing error is taken as independent at the edge's two ends (the phase ripple and
+    // the neighbouring steps differ there): e0 is their mean, e1 their difference.
+    let mut lines_standing = SMatrix::<f64, 8, 8>::zeros();
     for (k, f) in fitted.iter().enumerate() {
         lines_cov
             .fixed_view_mut::<2, 2>(2 * k, 2 * k)
             .copy_from(&f.offset_covariance);
+        lines_standing[(2 * k, 2 * k)] = 0.5 * f.standing_px.powi(2);
+        lines_standing[(2 * k + 1, 2 * k + 1)] = 2.0 * f.standing_px.powi(2);
     }
+    let standing_covariance = jacobian * lines_standing * jacobian.transpose();
     let covariance =
         jacobian * lines_cov * jacobian.transpose() * settings.covariance_scale.powi(2)
-            + SMatrix::<f64, 8, 8>::identity() * settings.bias_floor_px.powi(2);
+            + SMatrix::<f64, 8, 8>::identity() * settings.bias_floor_px.powi(2)
+            + standing_covariance;
     Ok(Refined {
         corners,
         covariance,
+        standing_covariance,
         edges,
     })
 }
@@ -343,6 +372,8 @@ struct FittedEdge {
     offset: Vector2<f64>,
     /// Their covariance from the fit, px².
     offset_covariance: nalgebra::Matrix2<f64>,
+    /// σ of e0's standing error, px.
+    standing_px: f64,
 }
 
 impl FittedEdge {
@@ -917,6 +948,8 @@ fn fit_window(
     let inflation = correlation_inflation(&model, &p, &samples);
     let cov = h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
+    let misfit = coherent_misfit(&model, &p, &samples);
+    let standing_px = standing_error_px(&misfit, contrast, sigma, g.cell_across);
     // Background minus white at the edge's ends (it is linear along the edge), against its
     // standard error and the fraction of the contrast that would not matter.
     let background_white = outer
@@ -938,6 +971,7 @@ fn fit_window(
             length,
             offset: Vector2::new(p[0], p[1]),
             offset_covariance,
+            standing_px,
         },
         fit: EdgeFit {
             sigma_px: sigma,
@@ -946,9 +980,112 @@ fn fit_window(
             samples: samples.len(),
             background_step: outer.then_some(p[7] - p[4]),
             background_modelled: outer,
+            cell_px: g.cell_across,
+            misfit_odd: misfit.odd,
+            misfit_even: misfit.even,
+            standing_px,
         },
         background_white,
     })
+}
+
+/// Width (px) of the bins across the edge in which residuals are averaged along it.
+const MISFIT_BIN_PX: f64 = 0.25;
+/// How far either side of the fitted edge (in blur σ, plus a pixel) the misfit is measured:
+/// where the edge's position is decided.
+const MISFIT_REACH_SIGMA: f64 = 2.0;
+/// The standing error's three parts, measured on the analytic renderer over Gaussian, disk and
+/// box blur, sub-pixel phase, tag size and noise (`tests/standing_error.rs`): a sharp edge's
+/// sub-pixel phase ripple, A·exp(−k σ²) with σ the fitted blur (which includes the bilinear
+/// reading's own, so a perfectly sharp edge fits at σ ≈ 0.6 px): 0.029 px at σ 0.64, 0.005 at
+/// σ 1.1 on the renders...
+const SHARP_RIPPLE_PX: f64 = 0.065;
+const SHARP_DECAY_PER_PX2: f64 = 1.9;
+/// ...a soft edge on small cells, where the inner ring's and the quiet zone's blurred steps reach
+/// the edge and their tails are the wrong shape: K·σ·(σ / cell)², 0.016–0.026 px at σ 2 on
+/// 10-px cells, 0.05–0.13 on 5-px cells, 0.01 at σ 1.1 on 5-px cells...
+const SOFT_GAIN: f64 = 0.3;
+/// ...and the odd misfit: how far the edge would move to explain it, over the edge's steepest
+/// gradient. It is what an undeclared gamma, an unmodelled background or any profile the
+/// renderer's tests never saw leaves in the residuals.
+const ODD_MISFIT_GAIN: f64 = 0.5;
+
+/// The residuals' structure that is coherent along the edge, split into its odd and even parts
+/// about the fitted edge, RMS in grey levels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Misfit {
+    odd: f64,
+    even: f64,
+}
+
+/// A profile the model has the wrong shape for leaves the same residual at the same offset
+/// across the edge all along it; noise, and a phase ripple that changes along the edge, average
+/// out of the edge's position and out of bins along it alike. Per bin of offset across the
+/// fitted edge: the mean residual, paired with its mirror bin into odd and even parts, each
+/// squared less its noise (the bins' own variances over their counts), weighted by the edge's
+/// gradient there.
+fn coherent_misfit(model: &EdgeModel, p: &Params, samples: &[Sample]) -> Misfit {
+    let sigma = p[6].exp();
+    let half_bins = ((MISFIT_REACH_SIGMA * sigma + 1.0) / MISFIT_BIN_PX).ceil() as usize;
+    let reach = half_bins as f64 * MISFIT_BIN_PX;
+    let bins = 2 * half_bins;
+    let mut sum = vec![0.0; bins];
+    let mut sum_sq = vec![0.0; bins];
+    let mut count = vec![0usize; bins];
+    let inner = model.inner_fractions(sigma);
+    for smp in samples {
+        let across = smp.s - (p[0] + p[1] * smp.tau);
+        if across.abs() >= reach {
+            continue;
+        }
+        let bin = (((across + reach) / MISFIT_BIN_PX) as usize).min(bins - 1);
+        let r = model.eval(p, smp, inner[smp.profile]).0 - smp.value;
+        sum[bin] += r;
+        sum_sq[bin] += r * r;
+        count[bin] += 1;
+    }
+    // (mean, variance of the mean) of a bin.
+    let stats = |b: usize| {
+        let n = count[b] as f64;
+        let mean = sum[b] / n;
+        let variance = (sum_sq[b] / n - mean * mean).max(0.0) / (n - 1.0);
+        (mean, variance)
+    };
+    let (mut odd, mut even, mut weight) = (0.0, 0.0, 0.0);
+    for b in half_bins..bins {
+        let mirror = bins - 1 - b;
+        if count[b] < 2 || count[mirror] < 2 {
+            continue;
+        }
+        let ((m1, v1), (m2, v2)) = (stats(b), stats(mirror));
+        let centre = (b as f64 + 0.5) * MISFIT_BIN_PX - reach;
+        let w = (-0.5 * (centre / sigma).powi(2)).exp();
+        let noise = (v1 + v2) / 4.0;
+        odd += w * ((0.5 * (m1 - m2)).powi(2) - noise);
+        even += w * ((0.5 * (m1 + m2)).powi(2) - noise);
+        weight += w;
+    }
+    let rms = |x: f64| {
+        if weight > 0.0 {
+            (x / weight).max(0.0).sqrt()
+        } else {
+            0.0
+        }
+    };
+    Misfit {
+        odd: rms(odd),
+        even: rms(even),
+    }
+}
+
+/// The standing error (σ, px) of an edge of blur `sigma` on cells `cell` px deep, whose profile
+/// the model misses by `misfit`: the parts of [`SHARP_RIPPLE_PX`], [`SOFT_GAIN`] and
+/// [`ODD_MISFIT_GAIN`] in quadrature.
+fn standing_error_px(misfit: &Misfit, contrast: f64, sigma: f64, cell: f64) -> f64 {
+    let sharp = SHARP_RIPPLE_PX * (-SHARP_DECAY_PER_PX2 * sigma * sigma).exp();
+    let soft = SOFT_GAIN * sigma * (sigma / cell).powi(2);
+    let odd = ODD_MISFIT_GAIN * misfit.odd * sigma * (2.0 * std::f64::consts::PI).sqrt() / contrast;
+    (sharp * sharp + soft * soft + odd * odd).sqrt()
 }
 
 /// How much more the fit's parameters vary than independent samples would let them: neighbouring

@@ -1,6 +1,7 @@
 //! The refinement's corner covariance against the corners' real spread over repeated renders of a
 //! static scene (the paper's fig. 11 method, applied to the whole 8×8 covariance, correlations
-//! included).
+//! included). The spread is what fresh noise moves, so it is held against the covariance less its
+//! standing part (`tests/standing_error.rs` holds that part against what a static camera keeps).
 
 mod common;
 
@@ -29,7 +30,8 @@ fn predicted_corner_covariance_matches_the_spread() {
                 xs.push(SVector::<f64, 8>::from_iterator(
                     f.corners.iter().flat_map(|c| [c.x, c.y]),
                 ));
-                covs.push(f.covariance);
+                // What fresh noise moves: the standing part stays with the static scene.
+                covs.push(f.covariance - f.standing_covariance);
             }
             let n = xs.len() as f64;
             let mean = xs.iter().sum::<SVector<f64, 8>>() / n;

@@ -46,6 +46,14 @@ pub struct DetectionRecord {
     pub corners: [[f64; 2]; 4],
     /// 8×8 rows, px² (u₀, v₀, u₁, v₁, …), or null.
     pub corner_covariance: Option<[[f64; 8]; 8]>,
+    /// The standing part of `corner_covariance` (`Detection::corner_standing_covariance`), same
+    /// layout; absent in recordings made before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corner_standing_covariance: Option<[[f64; 8]; 8]>,
+}
+
+fn matrix_rows(c: &SMatrix<f64, 8, 8>) -> [[f64; 8]; 8] {
+    std::array::from_fn(|r| std::array::from_fn(|k| c[(r, k)]))
 }
 
 impl From<&Detection> for DetectionRecord {
@@ -57,9 +65,8 @@ impl From<&Detection> for DetectionRecord {
             decision_margin: f64::from(d.decision_margin),
             center: [d.center.x, d.center.y],
             corners: d.corners.map(|c| [c.x, c.y]),
-            corner_covariance: d
-                .corner_covariance
-                .map(|c| std::array::from_fn(|r| std::array::from_fn(|k| c[(r, k)]))),
+            corner_covariance: d.corner_covariance.as_ref().map(matrix_rows),
+            corner_standing_covariance: d.corner_standing_covariance.as_ref().map(matrix_rows),
         }
     }
 }
@@ -76,6 +83,9 @@ impl From<&DetectionRecord> for Detection {
             corners: d.corners.map(|[u, v]| Point2::new(u, v)),
             corner_covariance: d
                 .corner_covariance
+                .map(|rows| SMatrix::<f64, 8, 8>::from_fn(|r, k| rows[r][k])),
+            corner_standing_covariance: d
+                .corner_standing_covariance
                 .map(|rows| SMatrix::<f64, 8, 8>::from_fn(|r, k| rows[r][k])),
         }
     }
@@ -144,6 +154,7 @@ mod tests {
                 Point2::new(f64::MAX, f64::MIN_POSITIVE),
             ],
             corner_covariance: Some(SMatrix::from_fn(|r, k| (r * 8 + k) as f64 / 7.0 + 1e-17)),
+            corner_standing_covariance: Some(SMatrix::from_fn(|r, k| (r + k) as f64 / 3.0)),
         };
         let seen: Vec<CameraDetections> = vec![Some((vec![d.clone()], vec!["x".into()])), None];
         let line =
@@ -166,6 +177,7 @@ mod tests {
                 .zip(cd.iter())
                 .all(|(x, y)| x.to_bits() == y.to_bits())
         );
+        assert_eq!(b.corner_standing_covariance, d.corner_standing_covariance);
         assert_eq!(b.center, d.center);
         assert!(again[1].is_none());
         assert_eq!(back.time.to_bits(), (1.7e9 + 0.1f64).to_bits());

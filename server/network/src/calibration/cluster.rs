@@ -164,7 +164,12 @@ pub fn observations_from_detections(
                 marker,
                 tag_id: d.id,
                 corners: d.corners,
-                covariance: d.corner_covariance,
+                // A fit over many frames whitens with what varies between them; the standing
+                // part is common to every frame of a static view and is left out, as before it
+                // was measured (issue 15 leaves treating it as one shared error to calibration).
+                covariance: d
+                    .corner_covariance
+                    .map(|c| c - d.corner_standing_covariance.unwrap_or_default()),
             }),
             None => unmatched.push(UnmatchedTag {
                 family: d.family,
@@ -1955,6 +1960,7 @@ mod tests {
             center: Point2::new(1.0, 2.0),
             corners: [Point2::new(1.0, 2.0); 4],
             corner_covariance: (id == 5).then(|| CornerCovariance::identity() * 0.01),
+            corner_standing_covariance: None,
         };
         let detections = vec![
             det(TagFamily::Tag36h11, 5),

@@ -116,6 +116,7 @@ mod tests {
             center: Point2::new(offset, offset),
             corners: std::array::from_fn(|k| Point2::new(offset + k as f64, offset - k as f64)),
             corner_covariance: None,
+            corner_standing_covariance: None,
         }
     }
 

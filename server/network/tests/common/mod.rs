@@ -244,6 +244,7 @@ impl Scene {
                     u + noise.vector2() * sigma
                 }),
                 corner_covariance: None,
+                corner_standing_covariance: None,
             })
             .collect()
     }
