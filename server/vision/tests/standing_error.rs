@@ -156,7 +156,7 @@ fn the_standing_covariance_covers_what_a_static_camera_keeps() {
     // The safe side is held: no cell's standing error is outside what the covariance says
     // (NEES/8 ≤ 1 would be exact; 16 phases leave about ±0.25 of statistical spread). The model
     // is a bound, so some cells are conservative (measured 0.04–0.85, 2026-12); without the
-    // standing part 21 of the 36 cells were over-confident, up to 23×.
+    // standing part 25 of the 36 cells were over-confident, up to 23×.
     for (name, sigma, distance, noise, c) in &rows {
         assert_eq!(
             c.refined, PHASES,
