@@ -6,6 +6,7 @@ pub mod detection;
 pub mod family;
 pub mod image_io;
 pub mod marker;
+pub(crate) mod pixel_footprint;
 pub mod refine;
 pub mod render;
 

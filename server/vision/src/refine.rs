@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::camera::CameraModel;
 use crate::detection::Detection;
 use crate::family::{TagBitmap, TagFamily};
+use crate::pixel_footprint::{RecordedToIdeal, box_step, footprint_widths, normal_cdf_pdf_cut};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -60,6 +61,15 @@ pub struct RefineSettings {
     /// edge is then fitted twice, 26–38 % more time a frame, which the live tests' 10 Hz cannot
     /// yet afford; issue 15 turns it on once choosing the model costs nothing.
     pub quiet_zone_background: bool,
+    /// Fit each edge to the recorded pixels themselves instead of bilinear samples along profiles,
+    /// with the step model averaged over each pixel's footprint (`fit_window`, `PixelModel`).
+    /// Why: bilinear interpolation is a triangle filter whose shape depends on the sub-pixel
+    /// phase, and a pixel records the area integral of the blurred step, which the plain step
+    /// model ignores; on sharp images the two leave a phase-dependent corner error, which for a
+    /// static camera is a standing one (RMS 0.041 → 0.012 px at blur σ 0.4 px on the analytic
+    /// renders, `tests/analytic_refinement.rs`). Off by default until the estimator has been
+    /// measured with it: its covariance and its cost per frame differ from the profile fit's.
+    pub pixel_model: bool,
 }
 
 impl Default for RefineSettings {
@@ -72,6 +82,7 @@ impl Default for RefineSettings {
             bias_floor_px: 0.01,
             quiet_zone_cells: 1.0,
             quiet_zone_background: false,
+            pixel_model: false,
         }
     }
 }
@@ -580,7 +591,7 @@ const BACKGROUND: [usize; 2] = [7, 8];
 /// The standard normal's distribution and density at z, sharing one exponential. The
 /// distribution uses Abramowitz & Stegun 7.1.26 (|error| < 1.5e-7, a millionth of a grey level on
 /// a 100-level edge): the fit evaluates it a few hundred thousand times per tag.
-fn normal_cdf_pdf(z: f64) -> (f64, f64) {
+pub(crate) fn normal_cdf_pdf(z: f64) -> (f64, f64) {
     const P: f64 = 0.327_591_1;
     const A: [f64; 5] = [
         0.254_829_592,
@@ -706,15 +717,7 @@ impl EdgeModel<'_> {
     /// The normal equations' matrix with the pinned parameters made harmless: unit diagonal,
     /// no coupling, so solving and inverting leave them where they are.
     fn pin(&self, h: &mut SMatrix<f64, NP, NP>, grad: &mut Params) {
-        if self.outer {
-            return;
-        }
-        for k in BACKGROUND {
-            h.row_mut(k).fill(0.0);
-            h.column_mut(k).fill(0.0);
-            h[(k, k)] = 1.0;
-            grad[k] = 0.0;
-        }
+        pin_background(self.outer, h, grad);
     }
 
     fn cost(&self, samples: &[Sample], p: &Params) -> f64 {
@@ -723,6 +726,19 @@ impl EdgeModel<'_> {
             .iter()
             .map(|s| (self.eval(p, s, inner[s.profile]).0 - s.value).powi(2))
             .sum()
+    }
+}
+
+/// [`EdgeModel::pin`]: without the outer step the background's parameters are pinned.
+fn pin_background(outer: bool, h: &mut SMatrix<f64, NP, NP>, grad: &mut Params) {
+    if outer {
+        return;
+    }
+    for k in BACKGROUND {
+        h.row_mut(k).fill(0.0);
+        h.column_mut(k).fill(0.0);
+        h[(k, k)] = 1.0;
+        grad[k] = 0.0;
     }
 }
 
@@ -770,7 +786,9 @@ struct WindowFit {
 }
 
 /// Fits the edge model over one window: with `outer`, the quiet zone's outer step and the
-/// background beyond it; without, a window that stays inside the white.
+/// background beyond it; without, a window that stays inside the white. The samples are
+/// bilinear reads along profiles normal to the edge, or, with `RefineSettings::pixel_model`, the
+/// recorded pixels in the same window.
 fn fit_window(
     sampler: &Sampler,
     g: &EdgeGeometry,
@@ -799,6 +817,41 @@ fn fit_window(
     let usable = length - 2.0 * clearance;
     if usable <= 0.0 {
         return Err("no room between the corners");
+    }
+    let frame = EdgeFrame {
+        along,
+        normal,
+        length,
+    };
+    let background_from = outer.then_some(quiet_px + 0.3 * g.cell_across);
+    let white_out = (0.9 * quiet_px).min(reach_out);
+    if settings.pixel_model {
+        let window = Window {
+            t_from: clearance,
+            t_to: length - clearance,
+            s_from: -reach_in,
+            s_to: reach_out,
+        };
+        let (samples, rows, expected) = pixel_samples(sampler, g, &frame, &window)?;
+        if samples.len() < 40 || samples.len() * 20 < expected * 19 {
+            return Err("the edge runs off the image");
+        }
+        let p = initial_guess(
+            &samples,
+            |s| (s.s, s.value),
+            g.cell_across,
+            reach_in,
+            white_out,
+            background_from,
+        );
+        let model = PixelModel {
+            geometry: g,
+            samples,
+            boundaries: g.inner_boundaries(&along),
+            outer,
+            rows,
+        };
+        return solve(&model, p, g, settings, outer, &frame);
     }
     let profiles = ((usable / PROFILE_SPACING_PX).round() as usize).clamp(4, MAX_PROFILES);
     let mut samples = Vec::new();
@@ -840,31 +893,103 @@ fn fit_window(
         quiet_width,
         outer,
     };
-    let background_from = outer.then_some(quiet_px + 0.3 * g.cell_across);
-    let white_out = (0.9 * quiet_px).min(reach_out);
-    let mut p = initial_guess(
+    let p = initial_guess(
         &samples,
+        |s| (s.s, s.value),
         g.cell_across,
         reach_in,
         white_out,
         background_from,
     );
+    solve(
+        &ProfileFit {
+            model: &model,
+            samples: &samples,
+        },
+        p,
+        g,
+        settings,
+        outer,
+        &frame,
+    )
+}
+
+/// The edge's directions in ideal pixels: `along` from `a` to `b`, `normal` outwards.
+struct EdgeFrame {
+    along: Vector2<f64>,
+    normal: Vector2<f64>,
+    length: f64,
+}
+
+/// What the Levenberg–Marquardt solve needs of an edge model and its samples, the same for the
+/// profile fit and the pixel-direct one.
+trait EdgeResiduals {
+    fn len(&self) -> usize;
+    /// Sum of squared residuals at `p`.
+    fn cost(&self, p: &Params) -> f64;
+    /// JᵀJ and Jᵀr at `p`, the background's parameters pinned when there is no outer step.
+    fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params);
+    /// Parameters the fit estimates.
+    fn free(&self) -> usize;
+    /// [`correlation_inflation`] for the model's samples.
+    fn inflation(&self, p: &Params) -> f64;
+}
+
+/// The profile fit: bilinear samples along profiles normal to the edge.
+struct ProfileFit<'a> {
+    model: &'a EdgeModel<'a>,
+    samples: &'a [Sample],
+}
+
+impl EdgeResiduals for ProfileFit<'_> {
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    fn cost(&self, p: &Params) -> f64 {
+        self.model.cost(self.samples, p)
+    }
+
+    fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params) {
+        let inner = self.model.inner_fractions(p[6].exp());
+        let mut h = SMatrix::<f64, NP, NP>::zeros();
+        let mut grad = Params::zeros();
+        for smp in self.samples {
+            let (v, j) = self.model.eval(p, smp, inner[smp.profile]);
+            h += j * j.transpose();
+            grad += j * (v - smp.value);
+        }
+        self.model.pin(&mut h, &mut grad);
+        (h, grad)
+    }
+
+    fn free(&self) -> usize {
+        self.model.free()
+    }
+
+    fn inflation(&self, p: &Params) -> f64 {
+        correlation_inflation(self.model, p, self.samples)
+    }
+}
+
+/// Fits `model` from the initial guess `p` (Levenberg–Marquardt), checks the result and
+/// estimates its covariance.
+fn solve(
+    model: &impl EdgeResiduals,
+    mut p: Params,
+    g: &EdgeGeometry,
+    settings: &RefineSettings,
+    outer: bool,
+    frame: &EdgeFrame,
+) -> Result<WindowFit, &'static str> {
     // NaN levels (no samples on one side) fail this too.
     if (p[4] - p[2]).partial_cmp(&settings.min_contrast) != Some(std::cmp::Ordering::Greater) {
         return Err("no contrast across the edge");
     }
-    let mut cost = model.cost(&samples, &p);
+    let mut cost = model.cost(&p);
     let mut lambda = 1e-3;
     'outer: for _ in 0..MAX_ITERATIONS {
-        let inner = model.inner_fractions(p[6].exp());
-        let mut h = SMatrix::<f64, NP, NP>::zeros();
-        let mut grad = Params::zeros();
-        for smp in &samples {
-            let (v, j) = model.eval(&p, smp, inner[smp.profile]);
-            h += j * j.transpose();
-            grad += j * (v - smp.value);
-        }
-        model.pin(&mut h, &mut grad);
+        let (h, grad) = model.normal_equations(&p);
         loop {
             if lambda > 1e8 {
                 break 'outer;
@@ -878,7 +1003,7 @@ fn fit_window(
                 continue;
             };
             let candidate = p + step;
-            let new_cost = model.cost(&samples, &candidate);
+            let new_cost = model.cost(&candidate);
             if new_cost < cost {
                 p = candidate;
                 cost = new_cost;
@@ -906,15 +1031,10 @@ fn fit_window(
         return Err("the fitted edge moved too far from the detector's");
     }
     // Gauss–Newton covariance of the parameters, with the noise the residuals show.
-    let inner = model.inner_fractions(sigma);
-    let mut h = SMatrix::<f64, NP, NP>::zeros();
-    for smp in &samples {
-        let (_, j) = model.eval(&p, smp, inner[smp.profile]);
-        h += j * j.transpose();
-    }
-    model.pin(&mut h, &mut Params::zeros());
-    let noise = cost / (samples.len() as f64 - model.free() as f64);
-    let inflation = correlation_inflation(&model, &p, &samples);
+    let (h, _) = model.normal_equations(&p);
+    let n = model.len();
+    let noise = cost / (n as f64 - model.free() as f64);
+    let inflation = model.inflation(&p);
     let cov = h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
     // Background minus white at the edge's ends (it is linear along the edge), against its
@@ -933,22 +1053,313 @@ fn fit_window(
     Ok(WindowFit {
         edge: FittedEdge {
             a: g.a,
-            along,
-            normal,
-            length,
+            along: frame.along,
+            normal: frame.normal,
+            length: frame.length,
             offset: Vector2::new(p[0], p[1]),
             offset_covariance,
         },
         fit: EdgeFit {
             sigma_px: sigma,
             contrast,
-            residual_rms: (cost / samples.len() as f64).sqrt(),
-            samples: samples.len(),
+            residual_rms: (cost / n as f64).sqrt(),
+            samples: n,
             background_step: outer.then_some(p[7] - p[4]),
             background_modelled: outer,
         },
         background_white,
     })
+}
+
+/// The window of one edge fit in the edge's ideal coordinates: `t` pixels along it from `a`,
+/// `s` across it, positive outwards.
+struct Window {
+    t_from: f64,
+    t_to: f64,
+    s_from: f64,
+    s_to: f64,
+}
+
+impl Window {
+    fn contains(&self, t: f64, s: f64) -> bool {
+        t >= self.t_from && t <= self.t_to && s >= self.s_from && s <= self.s_to
+    }
+}
+
+/// One recorded pixel of the pixel-direct fit: where it is in the image and, in ideal pixels,
+/// along (t from the edge's start, τ = t/length − ½) and across (s, outwards) the edge; its
+/// linear grey level; the black ring's depth and the quiet zone's width across the edge at its
+/// t (perspective makes both change along the edge); and its footprint: the pixel's square, in
+/// ideal pixels, projected onto the edge's normal (the sum of two boxes, widths `wa`, `wb`) and
+/// its variance along the edge (px²).
+struct PixelSample {
+    x: i32,
+    tau: f64,
+    t: f64,
+    s: f64,
+    value: f64,
+    depth: f64,
+    quiet: f64,
+    wa: f64,
+    wb: f64,
+    var_t: f64,
+}
+
+/// Image rows of the pixel samples: (y, first sample, one past the last), y increasing, each
+/// row's samples in increasing x.
+type Rows = Vec<(i32, usize, usize)>;
+
+/// Boundary points per ideal pixel of the window's outline, when mapping it to recorded pixels:
+/// distortion bends its sides by at most a few tenths of a pixel over a tag's edge, and the rows
+/// are padded by a pixel besides.
+const OUTLINE_STEP_PX: f64 = 2.0;
+
+/// The recorded pixels whose centres, in ideal pixels, lie in `window`: row by row, between
+/// where the window's outline (mapped to recorded pixels) crosses the row, each pixel mapped to
+/// ideal pixels and kept if it is in the window and on the image. Also returns how many pixel
+/// centres the window holds, on the image or not.
+fn pixel_samples(
+    sampler: &Sampler,
+    g: &EdgeGeometry,
+    frame: &EdgeFrame,
+    window: &Window,
+) -> Result<(Vec<PixelSample>, Rows, usize), &'static str> {
+    let map = RecordedToIdeal::new(
+        sampler.camera,
+        g.a,
+        (frame.along, frame.normal),
+        frame.length,
+        (window.s_from, window.s_to),
+    )
+    .ok_or("the camera model cannot map the edge")?;
+    let at = |t: f64, s: f64| map.to_recorded(&(g.a + t * frame.along + s * frame.normal));
+    let mut outline = Vec::new();
+    let sides = [
+        ((window.t_from, window.s_from), (window.t_to, window.s_from)),
+        ((window.t_to, window.s_from), (window.t_to, window.s_to)),
+        ((window.t_to, window.s_to), (window.t_from, window.s_to)),
+        ((window.t_from, window.s_to), (window.t_from, window.s_from)),
+    ];
+    for ((t0, s0), (t1, s1)) in sides {
+        let span = (t1 - t0).abs().max((s1 - s0).abs());
+        let n = (span / OUTLINE_STEP_PX).ceil().max(1.0) as usize;
+        for k in 0..n {
+            let f = k as f64 / n as f64;
+            outline.push(at(t0 + f * (t1 - t0), s0 + f * (s1 - s0)));
+        }
+    }
+    if !outline.iter().all(|p| p.x.is_finite() && p.y.is_finite()) {
+        return Err("the camera model cannot map the edge");
+    }
+    let (y_min, y_max) = outline
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.y), hi.max(p.y))
+        });
+    let (w, h) = sampler.image.dimensions();
+    let mut samples = Vec::new();
+    let mut rows = Rows::new();
+    let mut expected = 0usize;
+    for y in (y_min - 1.0).floor() as i32..=(y_max + 1.0).ceil() as i32 {
+        let yf = y as f64;
+        let (mut x_min, mut x_max) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (k, p) in outline.iter().enumerate() {
+            let q = &outline[(k + 1) % outline.len()];
+            // A short segment within a pixel of the row: its ends bound where the outline
+            // crosses the row, with some to spare.
+            if (p.y.min(q.y) - 1.0..=p.y.max(q.y) + 1.0).contains(&yf) {
+                x_min = x_min.min(p.x.min(q.x));
+                x_max = x_max.max(p.x.max(q.x));
+            }
+        }
+        if x_min > x_max {
+            continue;
+        }
+        let start = samples.len();
+        for x in (x_min - 1.0).floor() as i32..=(x_max + 1.0).ceil() as i32 {
+            let recorded = Point2::new(x as f64, yf);
+            let Some((ideal, to_ideal)) = map.to_ideal(&recorded) else {
+                continue;
+            };
+            let d = ideal - g.a;
+            let (t, s) = (d.dot(&frame.along), d.dot(&frame.normal));
+            if !window.contains(t, s) {
+                continue;
+            }
+            expected += 1;
+            if x < 0 || y < 0 || x as u32 >= w || y as u32 >= h {
+                continue;
+            }
+            let base = g.a + t * frame.along;
+            let (wa, wb) = footprint_widths(&to_ideal, &frame.normal);
+            let (ta, tb) = footprint_widths(&to_ideal, &frame.along);
+            samples.push(PixelSample {
+                x,
+                tau: t / frame.length - 0.5,
+                t,
+                s,
+                value: sampler.linear(sampler.image.get_pixel(x as u32, y as u32).0[0]),
+                depth: g.ring_depth(&base, &frame.normal),
+                quiet: g.quiet_zone_width(&base, &frame.normal),
+                wa,
+                wb,
+                var_t: (ta * ta + tb * tb) / 12.0,
+            });
+        }
+        if samples.len() > start {
+            rows.push((y, start, samples.len()));
+        }
+    }
+    Ok((samples, rows, expected))
+}
+
+/// The edge model of [`EdgeModel`] as the recorded pixels see it, fitted to the pixels
+/// themselves: each of its three steps (the black edge, the inner ring, the quiet zone's outer
+/// boundary) averaged over the pixel's footprint across the edge, exactly ([`box_step`]); the
+/// inner ring's pattern along the edge blurred by σ and, to second order, by the footprint along
+/// the edge (its variance added to σ², the error of which is a fraction of a percent of the inner
+/// step, a cell away from the edge). Ring depth, quiet-zone width and inner fraction are the
+/// pixel's own, not a profile's.
+struct PixelModel<'a> {
+    geometry: &'a EdgeGeometry<'a>,
+    samples: Vec<PixelSample>,
+    /// Inner ring cell boundaries along the edge, pixels from its start.
+    boundaries: Vec<f64>,
+    outer: bool,
+    rows: Rows,
+}
+
+impl PixelModel<'_> {
+    /// D(t) and dD/d(ln σ) at t along the edge, for blur σ and a footprint of variance `var_t`
+    /// along the edge. Cell boundaries more than 7σ away contribute exactly 0 or 1.
+    fn inner_fraction(&self, t: f64, sigma: f64, var_t: f64) -> (f64, f64) {
+        let sigma_t2 = sigma * sigma + var_t;
+        let sigma_t = sigma_t2.sqrt();
+        let (mut d, mut dd) = (0.0, 0.0);
+        for (j, &white) in self.geometry.inner_white.iter().enumerate() {
+            if !white {
+                continue;
+            }
+            let z0 = (t - self.boundaries[j]) / sigma_t;
+            let z1 = (t - self.boundaries[j + 1]) / sigma_t;
+            let ((c0, f0), (c1, f1)) = (normal_cdf_pdf_cut(z0), normal_cdf_pdf_cut(z1));
+            d += c0 - c1;
+            dd += -f0 * z0 + f1 * z1;
+        }
+        // d ln σ_t / d ln σ = σ²/σ_t².
+        (d, dd * sigma * sigma / sigma_t2)
+    }
+
+    fn eval(&self, p: &Params, smp: &PixelSample) -> (f64, Params) {
+        let tau = smp.tau;
+        let e = p[0] + p[1] * tau;
+        let black = p[2] + p[3] * tau;
+        let white = p[4] + p[5] * tau;
+        let step = white - black;
+        let sigma = p[6].exp();
+        let (c1, d1, s1) = box_step(smp.s - e, sigma, smp.wa, smp.wb);
+        let (c2, d2, s2) = box_step(smp.s - e + smp.depth, sigma, smp.wa, smp.wb);
+        // The inner ring matters only where its step has not settled to white.
+        let (d, dd) = if c2 < 1.0 {
+            self.inner_fraction(smp.t, sigma, smp.var_t)
+        } else {
+            (0.0, 0.0)
+        };
+        let shape = c1 + d * (1.0 - c2);
+        let mut d_e = step * (-d1 + d * d2);
+        let mut d_sigma = step * (s1 - d * s2 + dd * (1.0 - c2));
+        let mut value = black + step * shape;
+        let mut outer = 0.0;
+        if self.outer {
+            let (c3, d3, s3) = box_step(smp.s - e - smp.quiet, sigma, smp.wa, smp.wb);
+            let rise = p[7] + p[8] * tau - white;
+            outer = c3;
+            value += rise * c3;
+            d_e -= rise * d3;
+            d_sigma += rise * s3;
+        }
+        let jac = Params::from([
+            d_e,
+            d_e * tau,
+            1.0 - shape,
+            (1.0 - shape) * tau,
+            shape - outer,
+            (shape - outer) * tau,
+            d_sigma,
+            outer,
+            outer * tau,
+        ]);
+        (value, jac)
+    }
+}
+
+impl EdgeResiduals for PixelModel<'_> {
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    fn cost(&self, p: &Params) -> f64 {
+        self.samples
+            .iter()
+            .map(|s| (self.eval(p, s).0 - s.value).powi(2))
+            .sum()
+    }
+
+    fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params) {
+        let mut h = SMatrix::<f64, NP, NP>::zeros();
+        let mut grad = Params::zeros();
+        for smp in &self.samples {
+            let (v, j) = self.eval(p, smp);
+            h += j * j.transpose();
+            grad += j * (v - smp.value);
+        }
+        pin_background(self.outer, &mut h, &mut grad);
+        (h, grad)
+    }
+
+    fn free(&self) -> usize {
+        if self.outer {
+            NP
+        } else {
+            NP - BACKGROUND.len()
+        }
+    }
+
+    /// As [`correlation_inflation`], over the pixel grid: the residuals' lag-one correlations
+    /// between horizontal and between vertical neighbours, (1 + 2ρ_x)(1 + 2ρ_y). Without
+    /// interpolation neighbouring samples share no pixel, so this is what the image's own
+    /// correlations (JPEG, demosaicing, sharpening) and the model's leftovers leave.
+    fn inflation(&self, p: &Params) -> f64 {
+        let residual: Vec<f64> = self
+            .samples
+            .iter()
+            .map(|s| self.eval(p, s).0 - s.value)
+            .collect();
+        let total: f64 = residual.iter().map(|r| r * r).sum();
+        let (mut across_x, mut across_y) = (0.0, 0.0);
+        for (k, &(y, start, end)) in self.rows.iter().enumerate() {
+            for i in start..end {
+                let x = self.samples[i].x;
+                if i + 1 < end && self.samples[i + 1].x == x + 1 {
+                    across_x += residual[i] * residual[i + 1];
+                }
+                // The row below holds consecutive x, so its pixel at x is found by offset.
+                if let Some(&(y1, start1, end1)) = self.rows.get(k + 1)
+                    && y1 == y + 1
+                {
+                    let first = self.samples[start1].x;
+                    if x >= first {
+                        let j = start1 + (x - first) as usize;
+                        if j < end1 && self.samples[j].x == x {
+                            across_y += residual[i] * residual[j];
+                        }
+                    }
+                }
+            }
+        }
+        let rho = |c: f64| (c / total).clamp(0.0, 0.95);
+        (1.0 + 2.0 * rho(across_x)) * (1.0 + 2.0 * rho(across_y))
+    }
 }
 
 /// How much more the fit's parameters vary than independent samples would let them: neighbouring
@@ -989,8 +1400,9 @@ fn correlation_inflation(model: &EdgeModel, p: &Params, samples: &[Sample]) -> f
 /// Levels from the black ring's middle, the quiet zone's outer part (out to `white_out`) and the
 /// background (from `background_from`, if the window sees it), a one-pixel blur, the edge where
 /// the detector put it.
-fn initial_guess(
-    samples: &[Sample],
+fn initial_guess<S>(
+    samples: &[S],
+    level: impl Fn(&S) -> (f64, f64),
     cell: f64,
     reach_in: f64,
     white_out: f64,
@@ -999,8 +1411,9 @@ fn initial_guess(
     let mean = |keep: &dyn Fn(f64) -> bool| {
         let (sum, n) = samples
             .iter()
-            .filter(|s| keep(s.s))
-            .fold((0.0, 0.0), |(sum, n), s| (sum + s.value, n + 1.0));
+            .map(&level)
+            .filter(|&(s, _)| keep(s))
+            .fold((0.0, 0.0), |(sum, n), (_, value)| (sum + value, n + 1.0));
         if n > 0.0 { sum / n } else { f64::NAN }
     };
     let (near, far) = ((0.3 * cell).min(0.5 * reach_in), (0.7 * cell).min(reach_in));
@@ -1078,6 +1491,84 @@ mod tests {
                     "param {k}: {num} vs {}",
                     j[k]
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn pixel_model_jacobian_matches_finite_differences() {
+        let corners = [
+            Point2::new(0.0, 0.0),
+            Point2::new(64.0, 0.0),
+            Point2::new(62.0, -60.0),
+            Point2::new(1.0, -63.0),
+        ];
+        let to_image = TagHomography::from_corners(&corners).unwrap();
+        let geometry = EdgeGeometry {
+            a: corners[0],
+            b: corners[1],
+            centre: Vector2::new(32.0, -32.0),
+            cell_along: 8.0,
+            cell_across: 7.5,
+            inner_white: vec![false, true, true, false, true, false, true, false],
+            to_image: &to_image,
+            edge: 0,
+            cells: 8,
+            quiet_zone_cells: 1.0,
+        };
+        // Footprints along a pixel row (b = 0), nearly so (the narrow box's expansion), and
+        // turned (the exact two-box form); samples on all three steps and at cell boundaries.
+        let samples: Vec<PixelSample> = [
+            (7.0, -1.0, 1.0, 0.0),
+            (15.5, -7.2, 0.99, 0.05),
+            (24.1, 0.3, 0.8, 0.6),
+            (30.0, 2.5, 0.7071, 0.7071),
+            (40.2, -8.1, 0.95, 0.31),
+            (8.3, 6.9, 0.8, 0.6),
+            (31.9, 9.5, 1.0, 0.0),
+            (47.8, -7.6, 0.6, 0.8),
+        ]
+        .iter()
+        .map(|&(t, s, wa, wb)| PixelSample {
+            x: 0,
+            tau: t / 64.0 - 0.5,
+            t,
+            s,
+            value: 0.0,
+            depth: 7.5 + 0.01 * t,
+            quiet: 7.6 - 0.01 * t,
+            wa,
+            wb,
+            var_t: (wb * wb + wa * wa) / 12.0,
+        })
+        .collect();
+        let model = PixelModel {
+            geometry: &geometry,
+            samples,
+            boundaries: geometry.inner_boundaries(&Vector2::new(1.0, 0.0)),
+            outer: true,
+            rows: Rows::new(),
+        };
+        for sigma in [0.4f64, 1.7] {
+            let p = Params::from([0.3, -0.2, 40.0, 3.0, 180.0, -5.0, sigma.ln(), 30.0, 4.0]);
+            for sample in &model.samples {
+                let (_, j) = model.eval(&p, sample);
+                for k in 0..NP {
+                    let h = 1e-6;
+                    let (mut a, mut b) = (p, p);
+                    a[k] += h;
+                    b[k] -= h;
+                    let num = (model.eval(&a, sample).0 - model.eval(&b, sample).0) / (2.0 * h);
+                    // As in `pixel_footprint`'s test: the approximate Φ's slope differs from φ
+                    // by ~1e-5 of the step, here ~150 grey levels.
+                    assert!(
+                        (num - j[k]).abs() < 5e-3 + 1e-5 * num.abs(),
+                        "σ {sigma} t {} s {} param {k}: {num} vs {}",
+                        sample.t,
+                        sample.s,
+                        j[k]
+                    );
+                }
             }
         }
     }
