@@ -13,10 +13,17 @@ use nalgebra::{Matrix2, Point2, Vector2};
 use crate::camera::CameraModel;
 use crate::refine::normal_cdf_pdf;
 
-/// Beyond this many σ outside a step's footprint the step is 0 or 1 to within Φ(−7) ≈ 1.3e-12
-/// (a ten-billionth of a grey level), and is not computed: most pixels of a window are that far
-/// from at least two of the model's three steps, which is where the pixel model saves its time.
-const CUTOFF_SIGMAS: f64 = 7.0;
+/// Beyond this many σ outside a step's footprint the step is 0 or 1 to within Φ(−6) ≈ 1e-9
+/// (a ten-millionth of a grey level, below the error of the Φ approximation itself), and is not
+/// computed: most pixels of a window are that far from at least one of the model's three steps,
+/// which is where the pixel model saves much of its time.
+const CUTOFF_SIGMAS: f64 = 6.0;
+
+/// From this ratio of σ² to the footprint's a² + b² on, the footprint is taken by its first two
+/// even cumulants (variance (a² + b²)/12 added to σ², fourth cumulant −(a⁴ + b⁴)/120 as the
+/// Edgeworth term): one exponential instead of two to four, and within 2e-5 of the step
+/// (measured against quadrature in the tests, the κ₆ term being the error).
+const EXPANSION_RATIO: f64 = 1.0;
 
 /// Below this fraction of σ the narrower of the two boxes is taken to second order (its variance)
 /// rather than exactly: the exact form divides a second difference by a·b, which loses digits as
@@ -45,8 +52,16 @@ pub(crate) fn normal_cdf_pdf_cut(z: f64) -> (f64, f64) {
 /// σ, F = F_a + b²/24·F_a'' with F_a the single box. Evaluated for x ≤ 0 only (and F(x) =
 /// 1 − F(−x) beyond): there the Ψ's are small and the differences keep their digits, so the
 /// error stays within a few 1e-6 of the step at every σ ≥ 0.05 (tested against quadrature).
+/// When σ is as wide as the footprint (`EXPANSION_RATIO`), the Edgeworth expansion instead.
 pub(crate) fn box_step(x: f64, sigma: f64, a: f64, b: f64) -> (f64, f64, f64) {
     let (a, b) = if a >= b { (a, b) } else { (b, a) };
+    if x.abs() - 0.5 * (a + b) > CUTOFF_SIGMAS * sigma {
+        return (if x > 0.0 { 1.0 } else { 0.0 }, 0.0, 0.0);
+    }
+    let (a2, b2) = (a * a, b * b);
+    if sigma * sigma >= EXPANSION_RATIO * (a2 + b2) {
+        return box_step_expanded(x, sigma, a2, b2);
+    }
     if x > 0.0 {
         let (f, dx, ds) = box_step_left(-x, sigma, a, b);
         return (1.0 - f, dx, -ds);
@@ -54,10 +69,29 @@ pub(crate) fn box_step(x: f64, sigma: f64, a: f64, b: f64) -> (f64, f64, f64) {
     box_step_left(x, sigma, a, b)
 }
 
+/// F = Φ(z) + K·(3z − z³)·φ(z), z = x/σₑ, σₑ² = σ² + (a² + b²)/12, K = κ₄/(24σₑ⁴) with
+/// κ₄ = −(a⁴ + b⁴)/120: the fourth-order Edgeworth series of the blurred step seen through the
+/// footprint (Φ⁽⁴⁾ = φ''' = (3z − z³)φ).
+fn box_step_expanded(x: f64, sigma: f64, a2: f64, b2: f64) -> (f64, f64, f64) {
+    let sigma_e2 = sigma * sigma + (a2 + b2) / 12.0;
+    let sigma_e = sigma_e2.sqrt();
+    let k = -(a2 * a2 + b2 * b2) / (120.0 * 24.0 * sigma_e2 * sigma_e2);
+    let z = x / sigma_e;
+    let z2 = z * z;
+    let (c, f) = normal_cdf_pdf(z);
+    let poly = z * (3.0 - z2);
+    let value = c + k * poly * f;
+    // dF/dz = φ + K(z⁴ − 6z² + 3)φ; dF/d ln σₑ = −z·dF/dz − 4K(3z − z³)φ (K ∝ σₑ⁻⁴).
+    let d_z = f * (1.0 + k * (z2 * z2 - 6.0 * z2 + 3.0));
+    let d_ln_sigma_e = -z * d_z - 4.0 * k * poly * f;
+    (
+        value,
+        d_z / sigma_e,
+        d_ln_sigma_e * sigma * sigma / sigma_e2,
+    )
+}
+
 fn box_step_left(x: f64, sigma: f64, a: f64, b: f64) -> (f64, f64, f64) {
-    if x + 0.5 * (a + b) < -CUTOFF_SIGMAS * sigma {
-        return (0.0, 0.0, 0.0);
-    }
     if a < 1e-9 {
         let z = x / sigma;
         let (c, f) = normal_cdf_pdf(z);
@@ -289,8 +323,13 @@ mod tests {
                     let (f, _, _) = box_step(x, sigma, a, b);
                     let q = box_step_quadrature(x, sigma, a, b);
                     worst = worst.max((f - q).abs());
+                    let tol = if sigma * sigma >= EXPANSION_RATIO * (a * a + b * b) {
+                        2e-5
+                    } else {
+                        5e-6
+                    };
                     assert!(
-                        (f - q).abs() < 5e-6,
+                        (f - q).abs() < tol,
                         "σ {sigma} a {a} b {b} x {x}: {f} vs {q}"
                     );
                 }
@@ -301,7 +340,9 @@ mod tests {
 
     #[test]
     fn box_step_derivatives_match_finite_differences() {
-        for &sigma in &[0.1, 0.4, 1.0, 2.5] {
+        // Off σ² = a² + b², where the exact form hands over to the expansion (a step of up to
+        // 2e-5 in F, harmless to the fit, which a difference quotient across it would see).
+        for &sigma in &[0.1, 0.4, 0.93, 1.1, 2.5] {
             for &(a, b) in &[(1.0, 0.0), (0.99, 0.05), (0.8, 0.6), (0.7071, 0.7071)] {
                 for i in -30..=30 {
                     // Off x = 0, where F switches to 1 − F(−x) and a difference quotient across

@@ -845,11 +845,11 @@ fn fit_window(
             background_from,
         );
         let model = PixelModel {
-            geometry: g,
             samples,
-            boundaries: g.inner_boundaries(&along),
+            transitions: transitions(&g.inner_white, &g.inner_boundaries(&along)),
             outer,
             rows,
+            last: std::cell::RefCell::new(None),
         };
         return solve(&model, p, g, settings, outer, &frame);
     }
@@ -1156,6 +1156,27 @@ fn pixel_samples(
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
             (lo.min(p.y), hi.max(p.y))
         });
+    // Ring depth and quiet-zone width change slowly along the edge (perspective): taken at
+    // every pixel along it and interpolated, within 1e-5 px of the exact (their curvature over a
+    // tag's edge is a few 1e-4 px per px²), for a fraction of the cost of the homographies.
+    let n_t = ((window.t_to - window.t_from).ceil().max(1.0)) as usize;
+    let step_t = (window.t_to - window.t_from) / n_t as f64;
+    let across: Vec<(f64, f64)> = (0..=n_t)
+        .map(|i| {
+            let base = g.a + (window.t_from + step_t * i as f64) * frame.along;
+            (
+                g.ring_depth(&base, &frame.normal),
+                g.quiet_zone_width(&base, &frame.normal),
+            )
+        })
+        .collect();
+    let across_at = |t: f64| {
+        let u = ((t - window.t_from) / step_t).clamp(0.0, n_t as f64);
+        let i = (u.floor() as usize).min(n_t.saturating_sub(1));
+        let f = u - i as f64;
+        let (a, b) = (across[i], across[(i + 1).min(n_t)]);
+        (a.0 + f * (b.0 - a.0), a.1 + f * (b.1 - a.1))
+    };
     let (w, h) = sampler.image.dimensions();
     let mut samples = Vec::new();
     let mut rows = Rows::new();
@@ -1190,7 +1211,7 @@ fn pixel_samples(
             if x < 0 || y < 0 || x as u32 >= w || y as u32 >= h {
                 continue;
             }
-            let base = g.a + t * frame.along;
+            let (depth, quiet) = across_at(t);
             let (wa, wb) = footprint_widths(&to_ideal, &frame.normal);
             let (ta, tb) = footprint_widths(&to_ideal, &frame.along);
             samples.push(PixelSample {
@@ -1199,8 +1220,8 @@ fn pixel_samples(
                 t,
                 s,
                 value: sampler.linear(sampler.image.get_pixel(x as u32, y as u32).0[0]),
-                depth: g.ring_depth(&base, &frame.normal),
-                quiet: g.quiet_zone_width(&base, &frame.normal),
+                depth,
+                quiet,
                 wa,
                 wb,
                 var_t: (ta * ta + tb * tb) / 12.0,
@@ -1220,43 +1241,61 @@ fn pixel_samples(
 /// the edge (its variance added to σ², the error of which is a fraction of a percent of the inner
 /// step, a cell away from the edge). Ring depth, quiet-zone width and inner fraction are the
 /// pixel's own, not a profile's.
-struct PixelModel<'a> {
-    geometry: &'a EdgeGeometry<'a>,
+struct PixelModel {
     samples: Vec<PixelSample>,
-    /// Inner ring cell boundaries along the edge, pixels from its start.
-    boundaries: Vec<f64>,
+    /// Where along the edge (pixels from its start) the inner ring turns white (+1) or black
+    /// (−1): D(t) is the sum of their blurred steps. Boundaries between cells of one colour are
+    /// left out, since their steps cancel.
+    transitions: Vec<(f64, f64)>,
     outer: bool,
     rows: Rows,
+    /// The normal equations of the last [`EdgeResiduals::cost`], and where: the LM loop asks
+    /// for them at the point it has just accepted, and the pass that found its cost made them.
+    last: std::cell::RefCell<Option<NormalEquations>>,
 }
 
-impl PixelModel<'_> {
+/// The inner ring's colour changes along the edge, (boundary, +1 to white or −1 to black), from
+/// the cells' colours and their `boundaries` (one more than cells).
+fn transitions(white: &[bool], boundaries: &[f64]) -> Vec<(f64, f64)> {
+    let sign = |w: bool| if w { 1.0 } else { -1.0 };
+    let mut out = Vec::new();
+    let mut previous = false;
+    for (j, &w) in white.iter().chain(std::iter::once(&false)).enumerate() {
+        if w != previous {
+            out.push((boundaries[j], sign(w)));
+        }
+        previous = w;
+    }
+    out
+}
+
+/// Parameters, JᵀJ (pinned) and Jᵀr there.
+type NormalEquations = (Params, SMatrix<f64, NP, NP>, Params);
+
+impl PixelModel {
     /// D(t) and dD/d(ln σ) at t along the edge, for blur σ and a footprint of variance `var_t`
-    /// along the edge. Cell boundaries more than 7σ away contribute exactly 0 or 1.
+    /// along the edge: Σ ±Φ((t − bₖ)/σ_t) over the inner ring's colour changes (`transitions`).
     fn inner_fraction(&self, t: f64, sigma: f64, var_t: f64) -> (f64, f64) {
         let sigma_t2 = sigma * sigma + var_t;
         let sigma_t = sigma_t2.sqrt();
         let (mut d, mut dd) = (0.0, 0.0);
-        for (j, &white) in self.geometry.inner_white.iter().enumerate() {
-            if !white {
-                continue;
-            }
-            let z0 = (t - self.boundaries[j]) / sigma_t;
-            let z1 = (t - self.boundaries[j + 1]) / sigma_t;
-            let ((c0, f0), (c1, f1)) = (normal_cdf_pdf_cut(z0), normal_cdf_pdf_cut(z1));
-            d += c0 - c1;
-            dd += -f0 * z0 + f1 * z1;
+        for &(boundary, sign) in &self.transitions {
+            let z = (t - boundary) / sigma_t;
+            let (c, f) = normal_cdf_pdf_cut(z);
+            d += sign * c;
+            dd -= sign * f * z;
         }
         // d ln σ_t / d ln σ = σ²/σ_t².
         (d, dd * sigma * sigma / sigma_t2)
     }
 
-    fn eval(&self, p: &Params, smp: &PixelSample) -> (f64, Params) {
+    /// The model and its Jacobian at one pixel; `sigma` is exp(p[6]), taken once per pass.
+    fn eval(&self, p: &Params, sigma: f64, smp: &PixelSample) -> (f64, Params) {
         let tau = smp.tau;
         let e = p[0] + p[1] * tau;
         let black = p[2] + p[3] * tau;
         let white = p[4] + p[5] * tau;
         let step = white - black;
-        let sigma = p[6].exp();
         let (c1, d1, s1) = box_step(smp.s - e, sigma, smp.wa, smp.wb);
         let (c2, d2, s2) = box_step(smp.s - e + smp.depth, sigma, smp.wa, smp.wb);
         // The inner ring matters only where its step has not settled to white.
@@ -1291,29 +1330,44 @@ impl PixelModel<'_> {
         ]);
         (value, jac)
     }
+
+    /// Cost, JᵀJ and Jᵀr at `p` in one pass (JᵀJ by its lower triangle, mirrored).
+    fn pass(&self, p: &Params) -> (f64, SMatrix<f64, NP, NP>, Params) {
+        let sigma = p[6].exp();
+        let mut cost = 0.0;
+        let mut h = SMatrix::<f64, NP, NP>::zeros();
+        let mut grad = Params::zeros();
+        for smp in &self.samples {
+            let (v, j) = self.eval(p, sigma, smp);
+            let r = v - smp.value;
+            cost += r * r;
+            h.syger(1.0, &j, &j, 1.0);
+            grad += j * r;
+        }
+        h.fill_upper_triangle_with_lower_triangle();
+        pin_background(self.outer, &mut h, &mut grad);
+        (cost, h, grad)
+    }
 }
 
-impl EdgeResiduals for PixelModel<'_> {
+impl EdgeResiduals for PixelModel {
     fn len(&self) -> usize {
         self.samples.len()
     }
 
     fn cost(&self, p: &Params) -> f64 {
-        self.samples
-            .iter()
-            .map(|s| (self.eval(p, s).0 - s.value).powi(2))
-            .sum()
+        let (cost, h, grad) = self.pass(p);
+        *self.last.borrow_mut() = Some((*p, h, grad));
+        cost
     }
 
     fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params) {
-        let mut h = SMatrix::<f64, NP, NP>::zeros();
-        let mut grad = Params::zeros();
-        for smp in &self.samples {
-            let (v, j) = self.eval(p, smp);
-            h += j * j.transpose();
-            grad += j * (v - smp.value);
+        if let Some((at, h, grad)) = *self.last.borrow()
+            && at == *p
+        {
+            return (h, grad);
         }
-        pin_background(self.outer, &mut h, &mut grad);
+        let (_, h, grad) = self.pass(p);
         (h, grad)
     }
 
@@ -1330,10 +1384,11 @@ impl EdgeResiduals for PixelModel<'_> {
     /// interpolation neighbouring samples share no pixel, so this is what the image's own
     /// correlations (JPEG, demosaicing, sharpening) and the model's leftovers leave.
     fn inflation(&self, p: &Params) -> f64 {
+        let sigma = p[6].exp();
         let residual: Vec<f64> = self
             .samples
             .iter()
-            .map(|s| self.eval(p, s).0 - s.value)
+            .map(|s| self.eval(p, sigma, s).0 - s.value)
             .collect();
         let total: f64 = residual.iter().map(|r| r * r).sum();
         let (mut across_x, mut across_y) = (0.0, 0.0);
@@ -1543,22 +1598,26 @@ mod tests {
         })
         .collect();
         let model = PixelModel {
-            geometry: &geometry,
             samples,
-            boundaries: geometry.inner_boundaries(&Vector2::new(1.0, 0.0)),
+            transitions: transitions(
+                &geometry.inner_white,
+                &geometry.inner_boundaries(&Vector2::new(1.0, 0.0)),
+            ),
             outer: true,
             rows: Rows::new(),
+            last: std::cell::RefCell::new(None),
         };
         for sigma in [0.4f64, 1.7] {
             let p = Params::from([0.3, -0.2, 40.0, 3.0, 180.0, -5.0, sigma.ln(), 30.0, 4.0]);
             for sample in &model.samples {
-                let (_, j) = model.eval(&p, sample);
+                let (_, j) = model.eval(&p, sigma, sample);
                 for k in 0..NP {
                     let h = 1e-6;
                     let (mut a, mut b) = (p, p);
                     a[k] += h;
                     b[k] -= h;
-                    let num = (model.eval(&a, sample).0 - model.eval(&b, sample).0) / (2.0 * h);
+                    let value = |q: &Params| model.eval(q, q[6].exp(), sample).0;
+                    let num = (value(&a) - value(&b)) / (2.0 * h);
                     // As in `pixel_footprint`'s test: the approximate Φ's slope differs from φ
                     // by ~1e-5 of the step, here ~150 grey levels.
                     assert!(
