@@ -3,6 +3,7 @@
 //! `RenderSettings::outdoor` preset), with and without decimation. Also the renderer itself.
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use digsight_vision::render::analytic::{self, AnalyticSettings, Psf};
 use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{
@@ -61,6 +62,36 @@ fn detection(c: &mut Criterion) {
     c.bench_function("refine_corners/outdoor 10 m tag", |b| {
         b.iter(|| refine_corners(black_box(&image), &camera, &detection, &refine).unwrap())
     });
+    // The pixel-direct fit (`RefineSettings::pixel_model`) on the same frame, and both fits on
+    // clean analytic renders of the same tag, sharp (σ 0.4 px) and blurred (σ 2 px): the pixel
+    // model's cost depends on how many pixels each step's blur reaches.
+    let pixel = RefineSettings {
+        pixel_model: true,
+        ..RefineSettings::default()
+    };
+    c.bench_function("refine_corners/outdoor 10 m tag/pixel model", |b| {
+        b.iter(|| refine_corners(black_box(&image), &camera, &detection, &pixel).unwrap())
+    });
+    for sigma in [0.4, 2.0] {
+        let settings = AnalyticSettings {
+            psf: Psf::Gaussian { sigma_px: sigma },
+            ..AnalyticSettings::default()
+        };
+        let image = analytic::render(&camera, &pose, &scene, &settings)
+            .unwrap()
+            .image;
+        let detection = detector.detect(&image).unwrap().remove(0);
+        for (name, refine) in [("profiles", &refine), ("pixel model", &pixel)] {
+            c.bench_function(
+                &format!("refine_corners/analytic 10 m tag σ {sigma}/{name}"),
+                |b| {
+                    b.iter(|| {
+                        refine_corners(black_box(&image), &camera, &detection, refine).unwrap()
+                    })
+                },
+            );
+        }
+    }
 
     let mut group = c.benchmark_group("render_1280x960");
     group.sample_size(10);

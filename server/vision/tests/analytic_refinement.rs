@@ -2,7 +2,8 @@
 //! (`render::analytic`: exact area coverage, closed-form PSF integrals): does AprilTag find the
 //! tags, and what bias and RMS does `refine_corners` have over sub-pixel phases, blur, PSF shape
 //! and noise? Issue 15 found 0.015–0.035 px on another renderer's images; this table measures it
-//! on ours, as the input to fixing it. The assertions hold today's figures with a margin so a
+//! on ours, as the input to fixing it, for the default profile fit and for the pixel-direct one
+//! (`RefineSettings::pixel_model`). The assertions hold today's figures with a margin so a
 //! regression shows; they are not targets.
 
 mod analytic_common;
@@ -59,8 +60,13 @@ fn refinement_bias_and_rms_on_analytic_renders() {
          {PHASES} sub-pixel phases, 1280x960 f=1731, linear sensor, levels 0.05/0.85 on 0.35"
     );
     println!(
-        "PSF       blur σ  noise | refined: found   bias  outward     RMS   worst | AprilTag: bias     RMS"
+        "PSF       blur σ  noise | refined: found   bias  outward     RMS   worst | pixel model: found   bias  outward     RMS   worst | AprilTag: bias     RMS"
     );
+    let pixel = RefineSettings {
+        pixel_model: true,
+        ..RefineSettings::default()
+    };
+    let mut pixel_table = Vec::new();
     let mut table = Vec::new();
     for sigma in [0.4, 1.0, 2.0] {
         // The disk with the same second moment as the Gaussian: r = 2σ.
@@ -99,11 +105,24 @@ fn refinement_bias_and_rms_on_analytic_renders() {
                     })
                     .collect();
                 let (raw, c) = measure(&mut detector, &renders);
+                let (_, x) = measure_with(&mut detector, &renders, &pixel);
                 println!(
-                    "{name:9} {sigma:5.1}  {noise:5.1} |          {:2}/{PHASES} {:6.4} {:+8.4} {:7.4} {:7.4} |           {:6.4} {:7.4}",
-                    c.found, c.bias, c.outward, c.rms, c.worst, raw.bias, raw.rms
+                    "{name:9} {sigma:5.1}  {noise:5.1} |          {:2}/{PHASES} {:6.4} {:+8.4} {:7.4} {:7.4} |              {:2}/{PHASES} {:6.4} {:+8.4} {:7.4} {:7.4} |           {:6.4} {:7.4}",
+                    c.found,
+                    c.bias,
+                    c.outward,
+                    c.rms,
+                    c.worst,
+                    x.found,
+                    x.bias,
+                    x.outward,
+                    x.rms,
+                    x.worst,
+                    raw.bias,
+                    raw.rms
                 );
                 table.push((name, sigma, noise, c));
+                pixel_table.push((name, sigma, noise, x));
             }
         }
     }
@@ -126,5 +145,37 @@ fn refinement_bias_and_rms_on_analytic_renders() {
             c.bias,
             c.rms
         );
+    }
+    // The pixel-direct fit (`RefineSettings::pixel_model`) on the same renders, measured 2026-12:
+    // bias ≤ 0.0027 / 0.0076 / 0.026 px and RMS 0.003–0.008 / 0.005–0.011 / 0.019–0.032 px at
+    // σ 0.4 / 1 / 2 (the profile fit's RMS: 0.035–0.043 / 0.011–0.016 / 0.020–0.036). What is left
+    // at σ 2 is the bias both fits share (the background two cells out, which the default
+    // settings do not model), not the sampling. Limits with a margin, and at σ 0.4 the pixel
+    // model must keep its RMS under a third of the profile fit's: that is what it is for.
+    for ((name, sigma, noise, x), (_, _, _, c)) in pixel_table.iter().zip(&table) {
+        assert_eq!(
+            x.found, PHASES,
+            "pixel model, {name} σ {sigma} noise {noise}: not every phase refined"
+        );
+        let (bias_limit, rms_limit) = match (*name, *sigma) {
+            (_, 0.4) => (0.006, 0.012),
+            (_, 1.0) => (0.010, 0.015),
+            ("Gaussian", _) => (0.025, 0.032),
+            _ => (0.035, 0.040),
+        };
+        assert!(
+            x.bias <= bias_limit && x.rms <= rms_limit,
+            "pixel model, {name} σ {sigma} noise {noise}: bias {:.4} (limit {bias_limit}), RMS {:.4} (limit {rms_limit})",
+            x.bias,
+            x.rms
+        );
+        if *sigma == 0.4 {
+            assert!(
+                x.rms < c.rms / 3.0,
+                "pixel model, {name} σ 0.4 noise {noise}: RMS {:.4} against the profile fit's {:.4}",
+                x.rms,
+                c.rms
+            );
+        }
     }
 }
