@@ -67,8 +67,11 @@ pub struct RefineSettings {
     /// phase, and a pixel records the area integral of the blurred step, which the plain step
     /// model ignores; on sharp images the two leave a phase-dependent corner error, which for a
     /// static camera is a standing one (RMS 0.041 → 0.012 px at blur σ 0.4 px on the analytic
-    /// renders, `tests/analytic_refinement.rs`). Off by default until the estimator has been
-    /// measured with it: its covariance and its cost per frame differ from the profile fit's.
+    /// renders, `tests/analytic_refinement.rs`; 0.020 → 0.019 px at σ 2, where what is left is
+    /// not the sampling). Off by default until the estimator has been measured with it: its
+    /// covariance differs from the profile fit's (NEES/8 0.82–1.14 over the outdoor renders of
+    /// `tests/corner_covariance.rs`, the profile fit's 0.82–1.24), and so does its cost per
+    /// frame (0.75–1.35× the profile fit's, `benches/detection.rs`).
     pub pixel_model: bool,
 }
 
@@ -1379,10 +1382,14 @@ impl EdgeResiduals for PixelModel {
         }
     }
 
-    /// As [`correlation_inflation`], over the pixel grid: the residuals' lag-one correlations
-    /// between horizontal and between vertical neighbours, (1 + 2ρ_x)(1 + 2ρ_y). Without
-    /// interpolation neighbouring samples share no pixel, so this is what the image's own
-    /// correlations (JPEG, demosaicing, sharpening) and the model's leftovers leave.
+    /// As [`correlation_inflation`], over the pixel grid: the variance factor of a mean over a
+    /// field whose correlation reaches `INFLATION_LAGS` pixels, 1 + Σ ρ(dx, dy) over the offsets
+    /// of the (2L + 1)² neighbourhood, from the residuals. Without interpolation neighbouring
+    /// samples share no pixel, so this is what the image's own correlations (JPEG, demosaicing,
+    /// sharpening) and the model's leftovers leave. Why not the profile fit's separable
+    /// (1 + 2ρ_x)(1 + 2ρ_y): JPEG's correlations are not separable (the diagonal neighbours
+    /// correlate less than ρ_x·ρ_y) and turn negative at lag 2, and the product over-predicted
+    /// the corners' spread (`tests/corner_covariance.rs`, see `pixel_model`).
     fn inflation(&self, p: &Params) -> f64 {
         let sigma = p[6].exp();
         let residual: Vec<f64> = self
@@ -1391,31 +1398,43 @@ impl EdgeResiduals for PixelModel {
             .map(|s| self.eval(p, sigma, s).0 - s.value)
             .collect();
         let total: f64 = residual.iter().map(|r| r * r).sum();
-        let (mut across_x, mut across_y) = (0.0, 0.0);
+        // A row's samples hold consecutive x, so the pixel at x is found by offset.
+        let find = |k: usize, y: i32, x: i32| -> Option<usize> {
+            let &(yk, start, end) = self.rows.get(k)?;
+            let first = self.samples[start].x;
+            if yk != y || x < first {
+                return None;
+            }
+            let j = start + (x - first) as usize;
+            (j < end && self.samples[j].x == x).then_some(j)
+        };
+        const L: i32 = INFLATION_LAGS;
+        let mut sum = 0.0;
         for (k, &(y, start, end)) in self.rows.iter().enumerate() {
             for i in start..end {
                 let x = self.samples[i].x;
-                if i + 1 < end && self.samples[i + 1].x == x + 1 {
-                    across_x += residual[i] * residual[i + 1];
-                }
-                // The row below holds consecutive x, so its pixel at x is found by offset.
-                if let Some(&(y1, start1, end1)) = self.rows.get(k + 1)
-                    && y1 == y + 1
-                {
-                    let first = self.samples[start1].x;
-                    if x >= first {
-                        let j = start1 + (x - first) as usize;
-                        if j < end1 && self.samples[j].x == x {
-                            across_y += residual[i] * residual[j];
+                // Half of the neighbourhood: the other half is the same pairs the other way.
+                for dy in 0..=L {
+                    for dx in -L..=L {
+                        if dy == 0 && dx <= 0 {
+                            continue;
+                        }
+                        if let Some(j) = find(k + dy as usize, y + dy, x + dx) {
+                            sum += residual[i] * residual[j];
                         }
                     }
                 }
             }
         }
-        let rho = |c: f64| (c / total).clamp(0.0, 0.95);
-        (1.0 + 2.0 * rho(across_x)) * (1.0 + 2.0 * rho(across_y))
+        (1.0 + 2.0 * sum / total).clamp(1.0, MAX_INFLATION)
     }
 }
+
+/// How far (pixels) the pixel model's [`EdgeResiduals::inflation`] takes the residuals'
+/// correlation to reach.
+const INFLATION_LAGS: i32 = 1;
+/// The profile fit's largest factor, (1 + 2·0.95)².
+const MAX_INFLATION: f64 = 8.41;
 
 /// How much more the fit's parameters vary than independent samples would let them: neighbouring
 /// samples share pixels (bilinear reads one pixel apart), and blur-free sensor noise that passed
