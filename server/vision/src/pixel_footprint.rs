@@ -315,7 +315,7 @@ mod tests {
                 (0.999, 0.04),
                 (0.95, 0.31),
                 (0.8, 0.6),
-                (0.7071, 0.7071),
+                (0.72, 0.69),
                 (1.02, 0.03),
             ] {
                 for i in -40..=40 {
@@ -343,7 +343,7 @@ mod tests {
         // Off σ² = a² + b², where the exact form hands over to the expansion (a step of up to
         // 2e-5 in F, harmless to the fit, which a difference quotient across it would see).
         for &sigma in &[0.1, 0.4, 0.93, 1.1, 2.5] {
-            for &(a, b) in &[(1.0, 0.0), (0.99, 0.05), (0.8, 0.6), (0.7071, 0.7071)] {
+            for &(a, b) in &[(1.0, 0.0), (0.99, 0.05), (0.8, 0.6), (0.72, 0.69)] {
                 for i in -30..=30 {
                     // Off x = 0, where F switches to 1 − F(−x) and a difference quotient across
                     // the switch sees the approximation's 1e-10 mismatch there.
