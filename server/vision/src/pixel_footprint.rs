@@ -45,7 +45,7 @@ pub(crate) fn normal_cdf_pdf_cut(z: f64) -> (f64, f64) {
 /// A blurred unit step as a pixel records it: Φ((x + U)/σ) averaged over U = A + B, A and B
 /// uniform of widths `a` and `b` — the pixel's unit square projected onto the step's normal (a
 /// square's projection onto direction m is the sum of two uniforms of widths |m_x| and |m_y|).
-/// Returns (F, dF/dx, dF/d ln σ).
+/// [`StepKernel::eval`] returns (F, dF/dx, dF/d ln σ).
 ///
 /// Exact, from the integrals of Φ: ∫Φ = Ψ(z) = zΦ + φ and ∫Ψ = Ψ₂(z) = ((z² + 1)Φ + zφ)/2, so
 /// F = σ²/(ab)·[Ψ₂(z₁) − Ψ₂(z₂) − Ψ₂(z₃) + Ψ₂(z₄)] at z = (x ± a/2 ± b/2)/σ; with b small against
@@ -53,30 +53,136 @@ pub(crate) fn normal_cdf_pdf_cut(z: f64) -> (f64, f64) {
 /// 1 − F(−x) beyond): there the Ψ's are small and the differences keep their digits, so the
 /// error stays within a few 1e-6 of the step at every σ ≥ 0.05 (tested against quadrature).
 /// When σ is as wide as the footprint (`EXPANSION_RATIO`), the Edgeworth expansion instead.
-pub(crate) fn box_step(x: f64, sigma: f64, a: f64, b: f64) -> (f64, f64, f64) {
-    let (a, b) = if a >= b { (a, b) } else { (b, a) };
-    if x.abs() - 0.5 * (a + b) > CUTOFF_SIGMAS * sigma {
-        return (if x > 0.0 { 1.0 } else { 0.0 }, 0.0, 0.0);
+///
+/// The constants are taken once per σ and footprint: a window's pixels share one footprint
+/// (exactly, without distortion), and the fit evaluates three steps at each of them every pass.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct StepKernel {
+    /// The footprint's widths as given, to tell whether a pixel shares them.
+    pub(crate) widths: (f64, f64),
+    /// Beyond this |x| the step is 0 or 1.
+    reach: f64,
+    form: Form,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Form {
+    /// No footprint: Φ(x/σ).
+    Plain { inv_sigma: f64 },
+    /// The Edgeworth series: 1/σₑ, K, and d ln σₑ / d ln σ.
+    Expanded {
+        inv_sigma_e: f64,
+        k: f64,
+        ratio: f64,
+    },
+    /// One box of width a exactly, the narrow one (w = b²/24) to second order.
+    Narrow {
+        half_a: f64,
+        sigma: f64,
+        inv_sigma: f64,
+        inv_a: f64,
+        w: f64,
+    },
+    /// Both boxes exactly: half-widths h1 = (a + b)/2, h2 = (a − b)/2, and k = σ/(ab).
+    Exact {
+        h1: f64,
+        h2: f64,
+        sigma: f64,
+        inv_sigma: f64,
+        k: f64,
+    },
+}
+
+impl StepKernel {
+    pub(crate) fn new(sigma: f64, a: f64, b: f64) -> Self {
+        let widths = (a, b);
+        let (a, b) = if a >= b { (a, b) } else { (b, a) };
+        let reach = 0.5 * (a + b) + CUTOFF_SIGMAS * sigma;
+        let (a2, b2) = (a * a, b * b);
+        let form = if a < 1e-9 {
+            Form::Plain {
+                inv_sigma: 1.0 / sigma,
+            }
+        } else if sigma * sigma >= EXPANSION_RATIO * (a2 + b2) {
+            let sigma_e2 = sigma * sigma + (a2 + b2) / 12.0;
+            Form::Expanded {
+                inv_sigma_e: 1.0 / sigma_e2.sqrt(),
+                k: -(a2 * a2 + b2 * b2) / (120.0 * 24.0 * sigma_e2 * sigma_e2),
+                ratio: sigma * sigma / sigma_e2,
+            }
+        } else if b < NARROW_BOX_SIGMAS * sigma {
+            Form::Narrow {
+                half_a: 0.5 * a,
+                sigma,
+                inv_sigma: 1.0 / sigma,
+                inv_a: 1.0 / a,
+                w: b2 / 24.0,
+            }
+        } else {
+            Form::Exact {
+                h1: 0.5 * (a + b),
+                h2: 0.5 * (a - b),
+                sigma,
+                inv_sigma: 1.0 / sigma,
+                k: sigma / (a * b),
+            }
+        };
+        StepKernel {
+            widths,
+            reach,
+            form,
+        }
     }
-    let (a2, b2) = (a * a, b * b);
-    if sigma * sigma >= EXPANSION_RATIO * (a2 + b2) {
-        return box_step_expanded(x, sigma, a2, b2);
+
+    /// (F, dF/dx, dF/d ln σ) at x.
+    pub(crate) fn eval(&self, x: f64) -> (f64, f64, f64) {
+        if x.abs() > self.reach {
+            return (if x > 0.0 { 1.0 } else { 0.0 }, 0.0, 0.0);
+        }
+        match self.form {
+            Form::Plain { inv_sigma } => {
+                let z = x * inv_sigma;
+                let (c, f) = normal_cdf_pdf(z);
+                (c, f * inv_sigma, -z * f)
+            }
+            Form::Expanded {
+                inv_sigma_e,
+                k,
+                ratio,
+            } => expanded(x, inv_sigma_e, k, ratio),
+            Form::Narrow {
+                half_a,
+                sigma,
+                inv_sigma,
+                inv_a,
+                w,
+            } => mirrored(x, |x| narrow(x, half_a, sigma, inv_sigma, inv_a, w)),
+            Form::Exact {
+                h1,
+                h2,
+                sigma,
+                inv_sigma,
+                k,
+            } => mirrored(x, |x| exact(x, h1, h2, sigma, inv_sigma, k)),
+        }
     }
+}
+
+/// The exact forms are evaluated for x ≤ 0, and F(x) = 1 − F(−x) beyond (see [`StepKernel`]).
+fn mirrored(x: f64, left: impl Fn(f64) -> (f64, f64, f64)) -> (f64, f64, f64) {
     if x > 0.0 {
-        let (f, dx, ds) = box_step_left(-x, sigma, a, b);
-        return (1.0 - f, dx, -ds);
+        let (f, dx, ds) = left(-x);
+        (1.0 - f, dx, -ds)
+    } else {
+        left(x)
     }
-    box_step_left(x, sigma, a, b)
 }
 
 /// F = Φ(z) + K·(3z − z³)·φ(z), z = x/σₑ, σₑ² = σ² + (a² + b²)/12, K = κ₄/(24σₑ⁴) with
 /// κ₄ = −(a⁴ + b⁴)/120: the fourth-order Edgeworth series of the blurred step seen through the
-/// footprint (Φ⁽⁴⁾ = φ''' = (3z − z³)φ).
-fn box_step_expanded(x: f64, sigma: f64, a2: f64, b2: f64) -> (f64, f64, f64) {
-    let sigma_e2 = sigma * sigma + (a2 + b2) / 12.0;
-    let sigma_e = sigma_e2.sqrt();
-    let k = -(a2 * a2 + b2 * b2) / (120.0 * 24.0 * sigma_e2 * sigma_e2);
-    let z = x / sigma_e;
+/// footprint (Φ⁽⁴⁾ = φ''' = (3z − z³)φ). `ratio` is d ln σₑ / d ln σ = σ²/σₑ².
+fn expanded(x: f64, inv_sigma_e: f64, k: f64, ratio: f64) -> (f64, f64, f64) {
+    let z = x * inv_sigma_e;
     let z2 = z * z;
     let (c, f) = normal_cdf_pdf(z);
     let poly = z * (3.0 - z2);
@@ -84,40 +190,34 @@ fn box_step_expanded(x: f64, sigma: f64, a2: f64, b2: f64) -> (f64, f64, f64) {
     // dF/dz = φ + K(z⁴ − 6z² + 3)φ; dF/d ln σₑ = −z·dF/dz − 4K(3z − z³)φ (K ∝ σₑ⁻⁴).
     let d_z = f * (1.0 + k * (z2 * z2 - 6.0 * z2 + 3.0));
     let d_ln_sigma_e = -z * d_z - 4.0 * k * poly * f;
-    (
-        value,
-        d_z / sigma_e,
-        d_ln_sigma_e * sigma * sigma / sigma_e2,
-    )
+    (value, d_z * inv_sigma_e, d_ln_sigma_e * ratio)
 }
 
-fn box_step_left(x: f64, sigma: f64, a: f64, b: f64) -> (f64, f64, f64) {
-    if a < 1e-9 {
-        let z = x / sigma;
-        let (c, f) = normal_cdf_pdf(z);
-        return (c, f / sigma, -z * f);
-    }
-    if b < NARROW_BOX_SIGMAS * sigma {
-        let (zp, zm) = ((x + 0.5 * a) / sigma, (x - 0.5 * a) / sigma);
-        let ((cp, fp), (cm, fm)) = (normal_cdf_pdf(zp), normal_cdf_pdf(zm));
-        let psi = |z: f64, c: f64, f: f64| z * c + f;
-        let k = sigma / a;
-        let f = k * (psi(zp, cp, fp) - psi(zm, cm, fm));
-        let dx = (cp - cm) / a;
-        let ds = k * (fp - fm);
-        // The narrow box to second order: F_a + b²/24·F_a'', F_a'' = (φ(z₊) − φ(z₋))/(aσ).
-        let w = b * b / 24.0;
-        let second = (fp - fm) / (a * sigma);
-        let second_dx = (-zp * fp + zm * fm) / (a * sigma * sigma);
-        let second_ds = (-(fp - fm) + zp * zp * fp - zm * zm * fm) / (a * sigma);
-        return (f + w * second, dx + w * second_dx, ds + w * second_ds);
-    }
-    let (h1, h2) = (0.5 * (a + b), 0.5 * (a - b));
+/// The box of width a = 2·`half_a` exactly, the narrow one to second order: F_a + b²/24·F_a'',
+/// F_a = (σ/a)[Ψ(z₊) − Ψ(z₋)], F_a'' = (φ(z₊) − φ(z₋))/(aσ).
+fn narrow(x: f64, half_a: f64, sigma: f64, inv_sigma: f64, inv_a: f64, w: f64) -> (f64, f64, f64) {
+    let (zp, zm) = ((x + half_a) * inv_sigma, (x - half_a) * inv_sigma);
+    let ((cp, fp), (cm, fm)) = (normal_cdf_pdf(zp), normal_cdf_pdf(zm));
+    let psi = |z: f64, c: f64, f: f64| z * c + f;
+    let k = sigma * inv_a;
+    let f = k * (psi(zp, cp, fp) - psi(zm, cm, fm));
+    let dx = (cp - cm) * inv_a;
+    let ds = k * (fp - fm);
+    let q = inv_a * inv_sigma;
+    let second = (fp - fm) * q;
+    let second_dx = (-zp * fp + zm * fm) * q * inv_sigma;
+    let second_ds = (-(fp - fm) + zp * zp * fp - zm * zm * fm) * q;
+    (f + w * second, dx + w * second_dx, ds + w * second_ds)
+}
+
+/// Both boxes exactly: σ²/(ab)·[Ψ₂(z₁) − Ψ₂(z₂) − Ψ₂(z₃) + Ψ₂(z₄)], with dF/dx from the Ψ's
+/// and dF/d ln σ from the Φ's at the same points (2Ψ₂ − zΨ = Φ).
+fn exact(x: f64, h1: f64, h2: f64, sigma: f64, inv_sigma: f64, k: f64) -> (f64, f64, f64) {
     let mut f = 0.0;
     let mut dx = 0.0;
     let mut ds = 0.0;
     for (offset, sign) in [(h1, 1.0), (h2, -1.0), (-h2, -1.0), (-h1, 1.0)] {
-        let z = (x + offset) / sigma;
+        let z = (x + offset) * inv_sigma;
         let (c, p) = normal_cdf_pdf(z);
         let psi = z * c + p;
         let psi2 = 0.5 * ((z * z + 1.0) * c + z * p);
@@ -125,7 +225,6 @@ fn box_step_left(x: f64, sigma: f64, a: f64, b: f64) -> (f64, f64, f64) {
         dx += sign * psi;
         ds += sign * c;
     }
-    let k = sigma / (a * b);
     (k * sigma * f, k * dx, k * sigma * ds)
 }
 
@@ -283,6 +382,10 @@ fn forward(camera: &CameraModel, ideal: &Point2<f64>) -> Point2<f64> {
 mod tests {
     use super::*;
     use crate::camera::Distortion;
+
+    fn box_step(x: f64, sigma: f64, a: f64, b: f64) -> (f64, f64, f64) {
+        StepKernel::new(sigma, a, b).eval(x)
+    }
 
     /// F by midpoint quadrature of Φ (exact, libm) against the two boxes' trapezoidal density.
     fn box_step_quadrature(x: f64, sigma: f64, a: f64, b: f64) -> f64 {

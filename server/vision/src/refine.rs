@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::camera::CameraModel;
 use crate::detection::Detection;
 use crate::family::{TagBitmap, TagFamily};
-use crate::pixel_footprint::{RecordedToIdeal, box_step, footprint_widths, normal_cdf_pdf_cut};
+use crate::pixel_footprint::{RecordedToIdeal, StepKernel, footprint_widths, normal_cdf_pdf_cut};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -71,7 +71,7 @@ pub struct RefineSettings {
     /// not the sampling). Off by default until the estimator has been measured with it: its
     /// covariance differs from the profile fit's (NEES/8 0.82–1.14 over the outdoor renders of
     /// `tests/corner_covariance.rs`, the profile fit's 0.82–1.24), and so does its cost per
-    /// frame (0.75–1.35× the profile fit's, `benches/detection.rs`).
+    /// frame (0.8–1.06× the profile fit's on the 10 m tag, `benches/detection.rs`).
     pub pixel_model: bool,
 }
 
@@ -1239,7 +1239,7 @@ fn pixel_samples(
 
 /// The edge model of [`EdgeModel`] as the recorded pixels see it, fitted to the pixels
 /// themselves: each of its three steps (the black edge, the inner ring, the quiet zone's outer
-/// boundary) averaged over the pixel's footprint across the edge, exactly ([`box_step`]); the
+/// boundary) averaged over the pixel's footprint across the edge, exactly ([`StepKernel`]); the
 /// inner ring's pattern along the edge blurred by σ and, to second order, by the footprint along
 /// the edge (its variance added to σ², the error of which is a fraction of a percent of the inner
 /// step, a cell away from the edge). Ring depth, quiet-zone width and inner fraction are the
@@ -1275,35 +1275,77 @@ fn transitions(white: &[bool], boundaries: &[f64]) -> Vec<(f64, f64)> {
 /// Parameters, JᵀJ (pinned) and Jᵀr there.
 type NormalEquations = (Params, SMatrix<f64, NP, NP>, Params);
 
+/// What the pixel model takes once per σ and pixel footprint rather than at every pixel: the
+/// steps' kernel across the edge and the inner ring's blur along it, 1/σ_t and σ²/σ_t² with
+/// σ_t² = σ² + the footprint's variance along the edge.
+struct PixelKernel {
+    step: StepKernel,
+    var_t: f64,
+    inv_sigma_t: f64,
+    ratio_t: f64,
+}
+
+impl PixelKernel {
+    fn new(sigma: f64, smp: &PixelSample) -> Self {
+        let sigma_t2 = sigma * sigma + smp.var_t;
+        PixelKernel {
+            step: StepKernel::new(sigma, smp.wa, smp.wb),
+            var_t: smp.var_t,
+            inv_sigma_t: 1.0 / sigma_t2.sqrt(),
+            ratio_t: sigma * sigma / sigma_t2,
+        }
+    }
+
+    /// Whether `smp` has this kernel's footprint: all of a window's pixels without distortion.
+    fn fits(&self, smp: &PixelSample) -> bool {
+        self.step.widths == (smp.wa, smp.wb) && self.var_t == smp.var_t
+    }
+}
+
 impl PixelModel {
-    /// D(t) and dD/d(ln σ) at t along the edge, for blur σ and a footprint of variance `var_t`
-    /// along the edge: Σ ±Φ((t − bₖ)/σ_t) over the inner ring's colour changes (`transitions`).
-    fn inner_fraction(&self, t: f64, sigma: f64, var_t: f64) -> (f64, f64) {
-        let sigma_t2 = sigma * sigma + var_t;
-        let sigma_t = sigma_t2.sqrt();
+    /// D(t) and dD/d(ln σ) at t along the edge, blurred along it by σ_t (`kernel`):
+    /// Σ ±Φ((t − bₖ)/σ_t) over the inner ring's colour changes (`transitions`).
+    fn inner_fraction(&self, t: f64, kernel: &PixelKernel) -> (f64, f64) {
         let (mut d, mut dd) = (0.0, 0.0);
         for &(boundary, sign) in &self.transitions {
-            let z = (t - boundary) / sigma_t;
+            let z = (t - boundary) * kernel.inv_sigma_t;
             let (c, f) = normal_cdf_pdf_cut(z);
             d += sign * c;
             dd -= sign * f * z;
         }
         // d ln σ_t / d ln σ = σ²/σ_t².
-        (d, dd * sigma * sigma / sigma_t2)
+        (d, dd * kernel.ratio_t)
     }
 
-    /// The model and its Jacobian at one pixel; `sigma` is exp(p[6]), taken once per pass.
-    fn eval(&self, p: &Params, sigma: f64, smp: &PixelSample) -> (f64, Params) {
+    /// The model and its Jacobian at every pixel, in order, at σ = exp(p[6]).
+    fn for_each(&self, p: &Params, mut f: impl FnMut(&PixelSample, f64, Params)) {
+        let Some(first) = self.samples.first() else {
+            return;
+        };
+        let sigma = p[6].exp();
+        let mut kernel = PixelKernel::new(sigma, first);
+        for smp in &self.samples {
+            if !kernel.fits(smp) {
+                kernel = PixelKernel::new(sigma, smp);
+            }
+            let (v, j) = self.eval(p, &kernel, smp);
+            f(smp, v, j);
+        }
+    }
+
+    /// The model and its Jacobian at one pixel, with `kernel` for its footprint at σ = exp(p[6]).
+    fn eval(&self, p: &Params, kernel: &PixelKernel, smp: &PixelSample) -> (f64, Params) {
         let tau = smp.tau;
         let e = p[0] + p[1] * tau;
         let black = p[2] + p[3] * tau;
         let white = p[4] + p[5] * tau;
         let step = white - black;
-        let (c1, d1, s1) = box_step(smp.s - e, sigma, smp.wa, smp.wb);
-        let (c2, d2, s2) = box_step(smp.s - e + smp.depth, sigma, smp.wa, smp.wb);
+        let step_at = |x: f64| kernel.step.eval(x);
+        let (c1, d1, s1) = step_at(smp.s - e);
+        let (c2, d2, s2) = step_at(smp.s - e + smp.depth);
         // The inner ring matters only where its step has not settled to white.
         let (d, dd) = if c2 < 1.0 {
-            self.inner_fraction(smp.t, sigma, smp.var_t)
+            self.inner_fraction(smp.t, kernel)
         } else {
             (0.0, 0.0)
         };
@@ -1313,7 +1355,7 @@ impl PixelModel {
         let mut value = black + step * shape;
         let mut outer = 0.0;
         if self.outer {
-            let (c3, d3, s3) = box_step(smp.s - e - smp.quiet, sigma, smp.wa, smp.wb);
+            let (c3, d3, s3) = step_at(smp.s - e - smp.quiet);
             let rise = p[7] + p[8] * tau - white;
             outer = c3;
             value += rise * c3;
@@ -1336,17 +1378,15 @@ impl PixelModel {
 
     /// Cost, JᵀJ and Jᵀr at `p` in one pass (JᵀJ by its lower triangle, mirrored).
     fn pass(&self, p: &Params) -> (f64, SMatrix<f64, NP, NP>, Params) {
-        let sigma = p[6].exp();
         let mut cost = 0.0;
         let mut h = SMatrix::<f64, NP, NP>::zeros();
         let mut grad = Params::zeros();
-        for smp in &self.samples {
-            let (v, j) = self.eval(p, sigma, smp);
+        self.for_each(p, |smp, v, j| {
             let r = v - smp.value;
             cost += r * r;
             h.syger(1.0, &j, &j, 1.0);
             grad += j * r;
-        }
+        });
         h.fill_upper_triangle_with_lower_triangle();
         pin_background(self.outer, &mut h, &mut grad);
         (cost, h, grad)
@@ -1391,12 +1431,8 @@ impl EdgeResiduals for PixelModel {
     /// correlate less than ρ_x·ρ_y) and turn negative at lag 2, and the product over-predicted
     /// the corners' spread (`tests/corner_covariance.rs`, see `pixel_model`).
     fn inflation(&self, p: &Params) -> f64 {
-        let sigma = p[6].exp();
-        let residual: Vec<f64> = self
-            .samples
-            .iter()
-            .map(|s| self.eval(p, sigma, s).0 - s.value)
-            .collect();
+        let mut residual = Vec::with_capacity(self.samples.len());
+        self.for_each(p, |smp, v, _| residual.push(v - smp.value));
         let total: f64 = residual.iter().map(|r| r * r).sum();
         // A row's samples hold consecutive x, so the pixel at x is found by offset.
         let find = |k: usize, y: i32, x: i32| -> Option<usize> {
@@ -1629,13 +1665,14 @@ mod tests {
         for sigma in [0.4f64, 1.7] {
             let p = Params::from([0.3, -0.2, 40.0, 3.0, 180.0, -5.0, sigma.ln(), 30.0, 4.0]);
             for sample in &model.samples {
-                let (_, j) = model.eval(&p, sigma, sample);
+                let kernel = |q: &Params| PixelKernel::new(q[6].exp(), sample);
+                let (_, j) = model.eval(&p, &kernel(&p), sample);
                 for k in 0..NP {
                     let h = 1e-6;
                     let (mut a, mut b) = (p, p);
                     a[k] += h;
                     b[k] -= h;
-                    let value = |q: &Params| model.eval(q, q[6].exp(), sample).0;
+                    let value = |q: &Params| model.eval(q, &kernel(q), sample).0;
                     let num = (value(&a) - value(&b)) / (2.0 * h);
                     // As in `pixel_footprint`'s test: the approximate Φ's slope differs from φ
                     // by ~1e-5 of the step, here ~150 grey levels.
