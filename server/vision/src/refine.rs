@@ -936,6 +936,8 @@ trait EdgeResiduals {
     fn free(&self) -> usize;
     /// [`correlation_inflation`] for the model's samples.
     fn inflation(&self, p: &Params) -> f64;
+    /// Moves a candidate back inside the model's domain; by default it has no bounds.
+    fn bound(&self, _p: &mut Params) {}
 }
 
 /// The profile fit: bilinear samples along profiles normal to the edge.
@@ -1005,7 +1007,8 @@ fn solve(
                 lambda *= 10.0;
                 continue;
             };
-            let candidate = p + step;
+            let mut candidate = p + step;
+            model.bound(&mut candidate);
             let new_cost = model.cost(&candidate);
             if new_cost < cost {
                 p = candidate;
@@ -1398,6 +1401,14 @@ impl EdgeResiduals for PixelModel {
         self.samples.len()
     }
 
+    /// σ no smaller than `PIXEL_MIN_SIGMA_PX`. Why: the pixels' own footprint is in the model,
+    /// so an image with no blur at all (a render without defocus) fits σ → 0, where the model
+    /// stops depending on σ and ln σ would wander off; at the bound the model is within a
+    /// fraction of a percent of the unblurred one.
+    fn bound(&self, p: &mut Params) {
+        p[6] = p[6].max(PIXEL_MIN_SIGMA_PX.ln());
+    }
+
     fn cost(&self, p: &Params) -> f64 {
         let (cost, h, grad) = self.pass(p);
         *self.last.borrow_mut() = Some((*p, h, grad));
@@ -1465,6 +1476,11 @@ impl EdgeResiduals for PixelModel {
         (1.0 + 2.0 * sum / total).clamp(1.0, MAX_INFLATION)
     }
 }
+
+/// The pixel model's smallest blur, ideal pixels: above the 0.05 px below which `solve` takes a
+/// fit for something other than an edge (for the profile fit, whose bilinear reads add their own
+/// blur of about 0.3 px, a sharper edge cannot be), so that a sharp image's edges pass.
+const PIXEL_MIN_SIGMA_PX: f64 = 0.06;
 
 /// How far (pixels) the pixel model's [`EdgeResiduals::inflation`] takes the residuals'
 /// correlation to reach.
