@@ -66,12 +66,13 @@ pub struct RefineSettings {
     /// Why: bilinear interpolation is a triangle filter whose shape depends on the sub-pixel
     /// phase, and a pixel records the area integral of the blurred step, which the plain step
     /// model ignores; on sharp images the two leave a phase-dependent corner error, which for a
-    /// static camera is a standing one (RMS 0.041 → 0.012 px at blur σ 0.4 px on the analytic
-    /// renders, `tests/analytic_refinement.rs`; 0.020 → 0.019 px at σ 2, where what is left is
-    /// not the sampling). Off by default until the estimator has been measured with it: its
+    /// static camera is a standing one (RMS 0.035–0.043 → 0.003–0.008 px at blur σ 0.4 px on
+    /// the analytic renders, `tests/analytic_refinement.rs`; 0.020–0.036 → 0.019–0.032 px at σ 2,
+    /// where what is left is not the sampling). Off by default until the estimator has been measured with it: its
     /// covariance differs from the profile fit's (NEES/8 0.82–1.14 over the outdoor renders of
     /// `tests/corner_covariance.rs`, the profile fit's 0.82–1.24), and so does its cost per
-    /// frame (0.8–1.06× the profile fit's on the 10 m tag, `benches/detection.rs`).
+    /// frame (0.76–0.94× the profile fit's on the 10 m tag, `benches/detection.rs`; 1.1× through
+    /// a distorted lens, where each pixel's footprint is its own).
     pub pixel_model: bool,
 }
 
