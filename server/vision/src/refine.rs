@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::camera::CameraModel;
 use crate::detection::Detection;
 use crate::family::{TagBitmap, TagFamily};
+use crate::pixel_footprint::{RecordedToIdeal, StepKernel, footprint_widths, normal_cdf_pdf_cut};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -60,6 +61,21 @@ pub struct RefineSettings {
     /// edge is then fitted twice, 26–38 % more time a frame, which the live tests' 10 Hz cannot
     /// yet afford; issue 15 turns it on once choosing the model costs nothing.
     pub quiet_zone_background: bool,
+    /// Fit each edge to the recorded pixels themselves instead of bilinear samples along profiles,
+    /// with the step model averaged over each pixel's footprint (`fit_window`, `PixelModel`).
+    /// Why: bilinear interpolation is a triangle filter whose shape depends on the sub-pixel
+    /// phase, and a pixel records the area integral of the blurred step, which the plain step
+    /// model ignores; on sharp images the two leave a phase-dependent corner error, which for a
+    /// static camera is a standing one (RMS 0.035–0.043 → 0.003–0.008 px at blur σ 0.4 px on
+    /// the analytic renders, `tests/analytic_refinement.rs`; 0.020–0.036 → 0.019–0.032 px at σ 2,
+    /// where what is left is not the sampling). On by default (issue 15): its covariance holds
+    /// as the profile fit's does (NEES/8 0.82–1.14 over the outdoor renders of
+    /// `tests/corner_covariance.rs`, the profile fit's 0.82–1.24), its standing error is 0.002–
+    /// 0.009 px on sharp edges where the profile fit's is 0.010–0.030 (`tests/standing_error.rs`),
+    /// and it costs 0.76–0.94× the profile fit's time on the 10 m tag (`benches/detection.rs`;
+    /// 1.1× through a distorted lens, where each pixel's footprint is its own). `false` keeps
+    /// the profile fit, for comparison.
+    pub pixel_model: bool,
 }
 
 impl Default for RefineSettings {
@@ -72,6 +88,7 @@ impl Default for RefineSettings {
             bias_floor_px: 0.01,
             quiet_zone_cells: 1.0,
             quiet_zone_background: false,
+            pixel_model: true,
         }
     }
 }
@@ -114,12 +131,13 @@ pub struct EdgeFit {
     /// Depth of the tag's cells across the edge, ideal pixels.
     pub cell_px: f64,
     /// RMS of the residuals' structure that is coherent along the edge (the same at the same
-    /// offset across it) and odd about the fitted edge, grey levels: what the edge model does
-    /// not explain and what would move the edge, noise removed ([`coherent_misfit`]).
-    pub misfit_odd: f64,
-    /// The even part of that structure: a profile of the wrong shape (a defocus disk against
-    /// the model's Gaussian), which does not move the edge.
-    pub misfit_even: f64,
+    /// offset across it) and odd about the fitted edge, grey levels, noise removed
+    /// ([`coherent_misfit`]): a symmetric blur of the wrong shape (a defocus disk against the
+    /// model's Gaussian) leaves this, and it does not move the edge.
+    pub misfit_shape: f64,
+    /// The even part of that structure: an asymmetric profile (an undeclared gamma, light that
+    /// changes across the edge), which does.
+    pub misfit_asymmetric: f64,
     /// The standing error of the edge's position, σ in ideal pixels ([`standing_error_px`]).
     pub standing_px: f64,
 }
@@ -253,8 +271,8 @@ pub fn refine_corners(
         background_step: None,
         background_modelled: false,
         cell_px: 0.0,
-        misfit_odd: 0.0,
-        misfit_even: 0.0,
+        misfit_shape: 0.0,
+        misfit_asymmetric: 0.0,
         standing_px: 0.0,
     }; 4];
     let to_image = TagHomography::from_corners(&ideal).ok_or(RefineError::Edge {
@@ -611,7 +629,7 @@ const BACKGROUND: [usize; 2] = [7, 8];
 /// The standard normal's distribution and density at z, sharing one exponential. The
 /// distribution uses Abramowitz & Stegun 7.1.26 (|error| < 1.5e-7, a millionth of a grey level on
 /// a 100-level edge): the fit evaluates it a few hundred thousand times per tag.
-fn normal_cdf_pdf(z: f64) -> (f64, f64) {
+pub(crate) fn normal_cdf_pdf(z: f64) -> (f64, f64) {
     const P: f64 = 0.327_591_1;
     const A: [f64; 5] = [
         0.254_829_592,
@@ -737,15 +755,7 @@ impl EdgeModel<'_> {
     /// The normal equations' matrix with the pinned parameters made harmless: unit diagonal,
     /// no coupling, so solving and inverting leave them where they are.
     fn pin(&self, h: &mut SMatrix<f64, NP, NP>, grad: &mut Params) {
-        if self.outer {
-            return;
-        }
-        for k in BACKGROUND {
-            h.row_mut(k).fill(0.0);
-            h.column_mut(k).fill(0.0);
-            h[(k, k)] = 1.0;
-            grad[k] = 0.0;
-        }
+        pin_background(self.outer, h, grad);
     }
 
     fn cost(&self, samples: &[Sample], p: &Params) -> f64 {
@@ -754,6 +764,19 @@ impl EdgeModel<'_> {
             .iter()
             .map(|s| (self.eval(p, s, inner[s.profile]).0 - s.value).powi(2))
             .sum()
+    }
+}
+
+/// [`EdgeModel::pin`]: without the outer step the background's parameters are pinned.
+fn pin_background(outer: bool, h: &mut SMatrix<f64, NP, NP>, grad: &mut Params) {
+    if outer {
+        return;
+    }
+    for k in BACKGROUND {
+        h.row_mut(k).fill(0.0);
+        h.column_mut(k).fill(0.0);
+        h[(k, k)] = 1.0;
+        grad[k] = 0.0;
     }
 }
 
@@ -801,7 +824,9 @@ struct WindowFit {
 }
 
 /// Fits the edge model over one window: with `outer`, the quiet zone's outer step and the
-/// background beyond it; without, a window that stays inside the white.
+/// background beyond it; without, a window that stays inside the white. The samples are
+/// bilinear reads along profiles normal to the edge, or, with `RefineSettings::pixel_model`, the
+/// recorded pixels in the same window.
 fn fit_window(
     sampler: &Sampler,
     g: &EdgeGeometry,
@@ -830,6 +855,41 @@ fn fit_window(
     let usable = length - 2.0 * clearance;
     if usable <= 0.0 {
         return Err("no room between the corners");
+    }
+    let frame = EdgeFrame {
+        along,
+        normal,
+        length,
+    };
+    let background_from = outer.then_some(quiet_px + 0.3 * g.cell_across);
+    let white_out = (0.9 * quiet_px).min(reach_out);
+    if settings.pixel_model {
+        let window = Window {
+            t_from: clearance,
+            t_to: length - clearance,
+            s_from: -reach_in,
+            s_to: reach_out,
+        };
+        let (samples, rows, expected) = pixel_samples(sampler, g, &frame, &window)?;
+        if samples.len() < 40 || samples.len() * 20 < expected * 19 {
+            return Err("the edge runs off the image");
+        }
+        let p = initial_guess(
+            &samples,
+            |s| (s.s, s.value),
+            g.cell_across,
+            reach_in,
+            white_out,
+            background_from,
+        );
+        let model = PixelModel {
+            samples,
+            transitions: transitions(&g.inner_white, &g.inner_boundaries(&along)),
+            outer,
+            rows,
+            last: std::cell::RefCell::new(None),
+        };
+        return solve(&model, p, g, settings, outer, &frame);
     }
     let profiles = ((usable / PROFILE_SPACING_PX).round() as usize).clamp(4, MAX_PROFILES);
     let mut samples = Vec::new();
@@ -871,31 +931,130 @@ fn fit_window(
         quiet_width,
         outer,
     };
-    let background_from = outer.then_some(quiet_px + 0.3 * g.cell_across);
-    let white_out = (0.9 * quiet_px).min(reach_out);
-    let mut p = initial_guess(
+    let p = initial_guess(
         &samples,
+        |s| (s.s, s.value),
         g.cell_across,
         reach_in,
         white_out,
         background_from,
     );
+    solve(
+        &ProfileFit {
+            model: &model,
+            samples: &samples,
+        },
+        p,
+        g,
+        settings,
+        outer,
+        &frame,
+    )
+}
+
+/// The edge's directions in ideal pixels: `along` from `a` to `b`, `normal` outwards.
+struct EdgeFrame {
+    along: Vector2<f64>,
+    normal: Vector2<f64>,
+    length: f64,
+}
+
+/// What the Levenberg–Marquardt solve needs of an edge model and its samples, the same for the
+/// profile fit and the pixel-direct one.
+trait EdgeResiduals {
+    fn len(&self) -> usize;
+    /// Sum of squared residuals at `p`.
+    fn cost(&self, p: &Params) -> f64;
+    /// JᵀJ and Jᵀr at `p`, the background's parameters pinned when there is no outer step.
+    fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params);
+    /// Parameters the fit estimates.
+    fn free(&self) -> usize;
+    /// [`correlation_inflation`] for the model's samples.
+    fn inflation(&self, p: &Params) -> f64;
+    /// Moves a candidate back inside the model's domain; by default it has no bounds.
+    fn bound(&self, _p: &mut Params) {}
+    /// Calls `f` with every sample's offset across the edge fitted at `p` (px, outwards) and
+    /// its residual there (model − image), for [`coherent_misfit`].
+    fn each_residual(&self, p: &Params, f: &mut dyn FnMut(f64, f64));
+    /// The sampling's sub-pixel phase ripple, for [`standing_error_px`].
+    fn ripple(&self) -> Ripple;
+}
+
+/// A sharp edge's standing error from the sampling's sub-pixel phase, A·exp(−k σ²) with σ the
+/// fitted blur: `amplitude_px` A and `decay_per_px2` k, measured per sampling.
+#[derive(Debug, Clone, Copy)]
+struct Ripple {
+    amplitude_px: f64,
+    decay_per_px2: f64,
+}
+
+/// The profile fit: bilinear samples along profiles normal to the edge.
+struct ProfileFit<'a> {
+    model: &'a EdgeModel<'a>,
+    samples: &'a [Sample],
+}
+
+impl EdgeResiduals for ProfileFit<'_> {
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    fn ripple(&self) -> Ripple {
+        PROFILE_RIPPLE
+    }
+
+    fn each_residual(&self, p: &Params, f: &mut dyn FnMut(f64, f64)) {
+        let inner = self.model.inner_fractions(p[6].exp());
+        for smp in self.samples {
+            let r = self.model.eval(p, smp, inner[smp.profile]).0 - smp.value;
+            f(smp.s - (p[0] + p[1] * smp.tau), r);
+        }
+    }
+
+    fn cost(&self, p: &Params) -> f64 {
+        self.model.cost(self.samples, p)
+    }
+
+    fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params) {
+        let inner = self.model.inner_fractions(p[6].exp());
+        let mut h = SMatrix::<f64, NP, NP>::zeros();
+        let mut grad = Params::zeros();
+        for smp in self.samples {
+            let (v, j) = self.model.eval(p, smp, inner[smp.profile]);
+            h += j * j.transpose();
+            grad += j * (v - smp.value);
+        }
+        self.model.pin(&mut h, &mut grad);
+        (h, grad)
+    }
+
+    fn free(&self) -> usize {
+        self.model.free()
+    }
+
+    fn inflation(&self, p: &Params) -> f64 {
+        correlation_inflation(self.model, p, self.samples)
+    }
+}
+
+/// Fits `model` from the initial guess `p` (Levenberg–Marquardt), checks the result and
+/// estimates its covariance.
+fn solve(
+    model: &impl EdgeResiduals,
+    mut p: Params,
+    g: &EdgeGeometry,
+    settings: &RefineSettings,
+    outer: bool,
+    frame: &EdgeFrame,
+) -> Result<WindowFit, &'static str> {
     // NaN levels (no samples on one side) fail this too.
     if (p[4] - p[2]).partial_cmp(&settings.min_contrast) != Some(std::cmp::Ordering::Greater) {
         return Err("no contrast across the edge");
     }
-    let mut cost = model.cost(&samples, &p);
+    let mut cost = model.cost(&p);
     let mut lambda = 1e-3;
     'outer: for _ in 0..MAX_ITERATIONS {
-        let inner = model.inner_fractions(p[6].exp());
-        let mut h = SMatrix::<f64, NP, NP>::zeros();
-        let mut grad = Params::zeros();
-        for smp in &samples {
-            let (v, j) = model.eval(&p, smp, inner[smp.profile]);
-            h += j * j.transpose();
-            grad += j * (v - smp.value);
-        }
-        model.pin(&mut h, &mut grad);
+        let (h, grad) = model.normal_equations(&p);
         loop {
             if lambda > 1e8 {
                 break 'outer;
@@ -908,8 +1067,9 @@ fn fit_window(
                 lambda *= 10.0;
                 continue;
             };
-            let candidate = p + step;
-            let new_cost = model.cost(&samples, &candidate);
+            let mut candidate = p + step;
+            model.bound(&mut candidate);
+            let new_cost = model.cost(&candidate);
             if new_cost < cost {
                 p = candidate;
                 cost = new_cost;
@@ -937,19 +1097,14 @@ fn fit_window(
         return Err("the fitted edge moved too far from the detector's");
     }
     // Gauss–Newton covariance of the parameters, with the noise the residuals show.
-    let inner = model.inner_fractions(sigma);
-    let mut h = SMatrix::<f64, NP, NP>::zeros();
-    for smp in &samples {
-        let (_, j) = model.eval(&p, smp, inner[smp.profile]);
-        h += j * j.transpose();
-    }
-    model.pin(&mut h, &mut Params::zeros());
-    let noise = cost / (samples.len() as f64 - model.free() as f64);
-    let inflation = correlation_inflation(&model, &p, &samples);
+    let (h, _) = model.normal_equations(&p);
+    let n = model.len();
+    let noise = cost / (n as f64 - model.free() as f64);
+    let inflation = model.inflation(&p);
     let cov = h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
-    let misfit = coherent_misfit(&model, &p, &samples);
-    let standing_px = standing_error_px(&misfit, contrast, sigma, g.cell_across);
+    let misfit = coherent_misfit(model, &p);
+    let standing_px = standing_error_px(&misfit, contrast, sigma, g.cell_across, model.ripple());
     // Background minus white at the edge's ends (it is linear along the edge), against its
     // standard error and the fraction of the contrast that would not matter.
     let background_white = outer
@@ -966,9 +1121,9 @@ fn fit_window(
     Ok(WindowFit {
         edge: FittedEdge {
             a: g.a,
-            along,
-            normal,
-            length,
+            along: frame.along,
+            normal: frame.normal,
+            length: frame.length,
             offset: Vector2::new(p[0], p[1]),
             offset_covariance,
             standing_px,
@@ -976,13 +1131,13 @@ fn fit_window(
         fit: EdgeFit {
             sigma_px: sigma,
             contrast,
-            residual_rms: (cost / samples.len() as f64).sqrt(),
-            samples: samples.len(),
+            residual_rms: (cost / n as f64).sqrt(),
+            samples: n,
             background_step: outer.then_some(p[7] - p[4]),
             background_modelled: outer,
             cell_px: g.cell_across,
-            misfit_odd: misfit.odd,
-            misfit_even: misfit.even,
+            misfit_shape: misfit.odd,
+            misfit_asymmetric: misfit.even,
             standing_px,
         },
         background_white,
@@ -996,19 +1151,30 @@ const MISFIT_BIN_PX: f64 = 0.25;
 const MISFIT_REACH_SIGMA: f64 = 2.0;
 /// The standing error's three parts, measured on the analytic renderer over Gaussian, disk and
 /// box blur, sub-pixel phase, tag size and noise (`tests/standing_error.rs`): a sharp edge's
-/// sub-pixel phase ripple, A·exp(−k σ²) with σ the fitted blur (which includes the bilinear
-/// reading's own, so a perfectly sharp edge fits at σ ≈ 0.6 px): 0.029 px at σ 0.64, 0.005 at
-/// σ 1.1 on the renders...
-const SHARP_RIPPLE_PX: f64 = 0.065;
-const SHARP_DECAY_PER_PX2: f64 = 1.9;
+/// sub-pixel phase ripple ([`Ripple`]); for the profile fit, whose fitted σ includes the
+/// bilinear reading's own blur (a perfectly sharp edge fits at σ ≈ 0.6 px), 0.029 px at σ 0.64
+/// and 0.005 at σ 1.1 on the renders...
+const PROFILE_RIPPLE: Ripple = Ripple {
+    amplitude_px: 0.065,
+    decay_per_px2: 1.9,
+};
+/// ...for the pixel model, which has the pixel's footprint in its model, 0.002–0.009 px at
+/// σ 0.4 (observed, noise included) and nothing measurable beyond σ 1...
+const PIXEL_RIPPLE: Ripple = Ripple {
+    amplitude_px: 0.008,
+    decay_per_px2: 1.9,
+};
 /// ...a soft edge on small cells, where the inner ring's and the quiet zone's blurred steps reach
 /// the edge and their tails are the wrong shape: K·σ·(σ / cell)², 0.016–0.026 px at σ 2 on
 /// 10-px cells, 0.05–0.13 on 5-px cells, 0.01 at σ 1.1 on 5-px cells...
 const SOFT_GAIN: f64 = 0.3;
-/// ...and the odd misfit: how far the edge would move to explain it, over the edge's steepest
-/// gradient. It is what an undeclared gamma, an unmodelled background or any profile the
-/// renderer's tests never saw leaves in the residuals.
-const ODD_MISFIT_GAIN: f64 = 0.5;
+/// ...and the asymmetric (even) misfit, as the edge move that would explain it: misfit over the
+/// edge's steepest gradient. A blurred step less its mid-level is odd about the edge for any
+/// symmetric PSF, so a blur of the wrong shape leaves an odd residual and no bias (the defocus
+/// disk's is 0.03–0.13 px of "move" on the renders while its corners are unbiased); what is even
+/// is what an asymmetric profile leaves — an undeclared gamma, light changing across the edge,
+/// an unmodelled background — and on the renders it stays under 0.02 px.
+const ASYMMETRIC_MISFIT_GAIN: f64 = 1.0;
 
 /// The residuals' structure that is coherent along the edge, split into its odd and even parts
 /// about the fitted edge, RMS in grey levels.
@@ -1024,7 +1190,7 @@ struct Misfit {
 /// fitted edge: the mean residual, paired with its mirror bin into odd and even parts, each
 /// squared less its noise (the bins' own variances over their counts), weighted by the edge's
 /// gradient there.
-fn coherent_misfit(model: &EdgeModel, p: &Params, samples: &[Sample]) -> Misfit {
+fn coherent_misfit(model: &impl EdgeResiduals, p: &Params) -> Misfit {
     let sigma = p[6].exp();
     let half_bins = ((MISFIT_REACH_SIGMA * sigma + 1.0) / MISFIT_BIN_PX).ceil() as usize;
     let reach = half_bins as f64 * MISFIT_BIN_PX;
@@ -1032,18 +1198,15 @@ fn coherent_misfit(model: &EdgeModel, p: &Params, samples: &[Sample]) -> Misfit 
     let mut sum = vec![0.0; bins];
     let mut sum_sq = vec![0.0; bins];
     let mut count = vec![0usize; bins];
-    let inner = model.inner_fractions(sigma);
-    for smp in samples {
-        let across = smp.s - (p[0] + p[1] * smp.tau);
+    model.each_residual(p, &mut |across, r| {
         if across.abs() >= reach {
-            continue;
+            return;
         }
         let bin = (((across + reach) / MISFIT_BIN_PX) as usize).min(bins - 1);
-        let r = model.eval(p, smp, inner[smp.profile]).0 - smp.value;
         sum[bin] += r;
         sum_sq[bin] += r * r;
         count[bin] += 1;
-    }
+    });
     // (mean, variance of the mean) of a bin.
     let stats = |b: usize| {
         let n = count[b] as f64;
@@ -1079,14 +1242,437 @@ fn coherent_misfit(model: &EdgeModel, p: &Params, samples: &[Sample]) -> Misfit 
 }
 
 /// The standing error (σ, px) of an edge of blur `sigma` on cells `cell` px deep, whose profile
-/// the model misses by `misfit`: the parts of [`SHARP_RIPPLE_PX`], [`SOFT_GAIN`] and
-/// [`ODD_MISFIT_GAIN`] in quadrature.
-fn standing_error_px(misfit: &Misfit, contrast: f64, sigma: f64, cell: f64) -> f64 {
-    let sharp = SHARP_RIPPLE_PX * (-SHARP_DECAY_PER_PX2 * sigma * sigma).exp();
+/// the model misses by `misfit`: the parts of [`Ripple`], [`SOFT_GAIN`] and
+/// [`ASYMMETRIC_MISFIT_GAIN`] in quadrature.
+fn standing_error_px(misfit: &Misfit, contrast: f64, sigma: f64, cell: f64, ripple: Ripple) -> f64 {
+    let sharp = ripple.amplitude_px * (-ripple.decay_per_px2 * sigma * sigma).exp();
     let soft = SOFT_GAIN * sigma * (sigma / cell).powi(2);
-    let odd = ODD_MISFIT_GAIN * misfit.odd * sigma * (2.0 * std::f64::consts::PI).sqrt() / contrast;
-    (sharp * sharp + soft * soft + odd * odd).sqrt()
+    let asymmetric =
+        ASYMMETRIC_MISFIT_GAIN * misfit.even * sigma * (2.0 * std::f64::consts::PI).sqrt()
+            / contrast;
+    (sharp * sharp + soft * soft + asymmetric * asymmetric).sqrt()
 }
+
+/// The window of one edge fit in the edge's ideal coordinates: `t` pixels along it from `a`,
+/// `s` across it, positive outwards.
+struct Window {
+    t_from: f64,
+    t_to: f64,
+    s_from: f64,
+    s_to: f64,
+}
+
+impl Window {
+    fn contains(&self, t: f64, s: f64) -> bool {
+        t >= self.t_from && t <= self.t_to && s >= self.s_from && s <= self.s_to
+    }
+}
+
+/// One recorded pixel of the pixel-direct fit: where it is in the image and, in ideal pixels,
+/// along (t from the edge's start, τ = t/length − ½) and across (s, outwards) the edge; its
+/// linear grey level; the black ring's depth and the quiet zone's width across the edge at its
+/// t (perspective makes both change along the edge); and its footprint: the pixel's square, in
+/// ideal pixels, projected onto the edge's normal (the sum of two boxes, widths `wa`, `wb`) and
+/// its variance along the edge (px²).
+struct PixelSample {
+    x: i32,
+    tau: f64,
+    t: f64,
+    s: f64,
+    value: f64,
+    depth: f64,
+    quiet: f64,
+    wa: f64,
+    wb: f64,
+    var_t: f64,
+}
+
+/// Image rows of the pixel samples: (y, first sample, one past the last), y increasing, each
+/// row's samples in increasing x.
+type Rows = Vec<(i32, usize, usize)>;
+
+/// Boundary points per ideal pixel of the window's outline, when mapping it to recorded pixels:
+/// distortion bends its sides by at most a few tenths of a pixel over a tag's edge, and the rows
+/// are padded by a pixel besides.
+const OUTLINE_STEP_PX: f64 = 2.0;
+
+/// The recorded pixels whose centres, in ideal pixels, lie in `window`: row by row, between
+/// where the window's outline (mapped to recorded pixels) crosses the row, each pixel mapped to
+/// ideal pixels and kept if it is in the window and on the image. Also returns how many pixel
+/// centres the window holds, on the image or not.
+fn pixel_samples(
+    sampler: &Sampler,
+    g: &EdgeGeometry,
+    frame: &EdgeFrame,
+    window: &Window,
+) -> Result<(Vec<PixelSample>, Rows, usize), &'static str> {
+    let map = RecordedToIdeal::new(
+        sampler.camera,
+        g.a,
+        (frame.along, frame.normal),
+        frame.length,
+        (window.s_from, window.s_to),
+    )
+    .ok_or("the camera model cannot map the edge")?;
+    let at = |t: f64, s: f64| map.to_recorded(&(g.a + t * frame.along + s * frame.normal));
+    let mut outline = Vec::new();
+    let sides = [
+        ((window.t_from, window.s_from), (window.t_to, window.s_from)),
+        ((window.t_to, window.s_from), (window.t_to, window.s_to)),
+        ((window.t_to, window.s_to), (window.t_from, window.s_to)),
+        ((window.t_from, window.s_to), (window.t_from, window.s_from)),
+    ];
+    for ((t0, s0), (t1, s1)) in sides {
+        let span = (t1 - t0).abs().max((s1 - s0).abs());
+        let n = (span / OUTLINE_STEP_PX).ceil().max(1.0) as usize;
+        for k in 0..n {
+            let f = k as f64 / n as f64;
+            outline.push(at(t0 + f * (t1 - t0), s0 + f * (s1 - s0)));
+        }
+    }
+    if !outline.iter().all(|p| p.x.is_finite() && p.y.is_finite()) {
+        return Err("the camera model cannot map the edge");
+    }
+    let (y_min, y_max) = outline
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.y), hi.max(p.y))
+        });
+    // Ring depth and quiet-zone width change slowly along the edge (perspective): taken at
+    // every pixel along it and interpolated, within 1e-5 px of the exact (their curvature over a
+    // tag's edge is a few 1e-4 px per px²), for a fraction of the cost of the homographies.
+    let n_t = ((window.t_to - window.t_from).ceil().max(1.0)) as usize;
+    let step_t = (window.t_to - window.t_from) / n_t as f64;
+    let across: Vec<(f64, f64)> = (0..=n_t)
+        .map(|i| {
+            let base = g.a + (window.t_from + step_t * i as f64) * frame.along;
+            (
+                g.ring_depth(&base, &frame.normal),
+                g.quiet_zone_width(&base, &frame.normal),
+            )
+        })
+        .collect();
+    let across_at = |t: f64| {
+        let u = ((t - window.t_from) / step_t).clamp(0.0, n_t as f64);
+        let i = (u.floor() as usize).min(n_t.saturating_sub(1));
+        let f = u - i as f64;
+        let (a, b) = (across[i], across[(i + 1).min(n_t)]);
+        (a.0 + f * (b.0 - a.0), a.1 + f * (b.1 - a.1))
+    };
+    let (w, h) = sampler.image.dimensions();
+    let mut samples = Vec::new();
+    let mut rows = Rows::new();
+    let mut expected = 0usize;
+    for y in (y_min - 1.0).floor() as i32..=(y_max + 1.0).ceil() as i32 {
+        let yf = y as f64;
+        let (mut x_min, mut x_max) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (k, p) in outline.iter().enumerate() {
+            let q = &outline[(k + 1) % outline.len()];
+            // A short segment within a pixel of the row: its ends bound where the outline
+            // crosses the row, with some to spare.
+            if (p.y.min(q.y) - 1.0..=p.y.max(q.y) + 1.0).contains(&yf) {
+                x_min = x_min.min(p.x.min(q.x));
+                x_max = x_max.max(p.x.max(q.x));
+            }
+        }
+        if x_min > x_max {
+            continue;
+        }
+        let start = samples.len();
+        for x in (x_min - 1.0).floor() as i32..=(x_max + 1.0).ceil() as i32 {
+            let recorded = Point2::new(x as f64, yf);
+            let Some((ideal, to_ideal)) = map.to_ideal(&recorded) else {
+                continue;
+            };
+            let d = ideal - g.a;
+            let (t, s) = (d.dot(&frame.along), d.dot(&frame.normal));
+            if !window.contains(t, s) {
+                continue;
+            }
+            expected += 1;
+            if x < 0 || y < 0 || x as u32 >= w || y as u32 >= h {
+                continue;
+            }
+            let (depth, quiet) = across_at(t);
+            let (wa, wb) = footprint_widths(&to_ideal, &frame.normal);
+            let (ta, tb) = footprint_widths(&to_ideal, &frame.along);
+            samples.push(PixelSample {
+                x,
+                tau: t / frame.length - 0.5,
+                t,
+                s,
+                value: sampler.linear(sampler.image.get_pixel(x as u32, y as u32).0[0]),
+                depth,
+                quiet,
+                wa,
+                wb,
+                var_t: (ta * ta + tb * tb) / 12.0,
+            });
+        }
+        if samples.len() > start {
+            rows.push((y, start, samples.len()));
+        }
+    }
+    Ok((samples, rows, expected))
+}
+
+/// The edge model of [`EdgeModel`] as the recorded pixels see it, fitted to the pixels
+/// themselves: each of its three steps (the black edge, the inner ring, the quiet zone's outer
+/// boundary) averaged over the pixel's footprint across the edge, exactly ([`StepKernel`]); the
+/// inner ring's pattern along the edge blurred by σ and, to second order, by the footprint along
+/// the edge (its variance added to σ², the error of which is a fraction of a percent of the inner
+/// step, a cell away from the edge). Ring depth, quiet-zone width and inner fraction are the
+/// pixel's own, not a profile's.
+struct PixelModel {
+    samples: Vec<PixelSample>,
+    /// Where along the edge (pixels from its start) the inner ring turns white (+1) or black
+    /// (−1): D(t) is the sum of their blurred steps. Boundaries between cells of one colour are
+    /// left out, since their steps cancel.
+    transitions: Vec<(f64, f64)>,
+    outer: bool,
+    rows: Rows,
+    /// The normal equations of the last [`EdgeResiduals::cost`], and where: the LM loop asks
+    /// for them at the point it has just accepted, and the pass that found its cost made them.
+    last: std::cell::RefCell<Option<NormalEquations>>,
+}
+
+/// The inner ring's colour changes along the edge, (boundary, +1 to white or −1 to black), from
+/// the cells' colours and their `boundaries` (one more than cells).
+fn transitions(white: &[bool], boundaries: &[f64]) -> Vec<(f64, f64)> {
+    let sign = |w: bool| if w { 1.0 } else { -1.0 };
+    let mut out = Vec::new();
+    let mut previous = false;
+    for (j, &w) in white.iter().chain(std::iter::once(&false)).enumerate() {
+        if w != previous {
+            out.push((boundaries[j], sign(w)));
+        }
+        previous = w;
+    }
+    out
+}
+
+/// Parameters, JᵀJ (pinned) and Jᵀr there.
+type NormalEquations = (Params, SMatrix<f64, NP, NP>, Params);
+
+/// What the pixel model takes once per σ and pixel footprint rather than at every pixel: the
+/// steps' kernel across the edge and the inner ring's blur along it, 1/σ_t and σ²/σ_t² with
+/// σ_t² = σ² + the footprint's variance along the edge.
+struct PixelKernel {
+    step: StepKernel,
+    var_t: f64,
+    inv_sigma_t: f64,
+    ratio_t: f64,
+}
+
+impl PixelKernel {
+    fn new(sigma: f64, smp: &PixelSample) -> Self {
+        let sigma_t2 = sigma * sigma + smp.var_t;
+        PixelKernel {
+            step: StepKernel::new(sigma, smp.wa, smp.wb),
+            var_t: smp.var_t,
+            inv_sigma_t: 1.0 / sigma_t2.sqrt(),
+            ratio_t: sigma * sigma / sigma_t2,
+        }
+    }
+
+    /// Whether `smp` has this kernel's footprint: all of a window's pixels without distortion.
+    fn fits(&self, smp: &PixelSample) -> bool {
+        self.step.widths == (smp.wa, smp.wb) && self.var_t == smp.var_t
+    }
+}
+
+impl PixelModel {
+    /// D(t) and dD/d(ln σ) at t along the edge, blurred along it by σ_t (`kernel`):
+    /// Σ ±Φ((t − bₖ)/σ_t) over the inner ring's colour changes (`transitions`).
+    fn inner_fraction(&self, t: f64, kernel: &PixelKernel) -> (f64, f64) {
+        let (mut d, mut dd) = (0.0, 0.0);
+        for &(boundary, sign) in &self.transitions {
+            let z = (t - boundary) * kernel.inv_sigma_t;
+            let (c, f) = normal_cdf_pdf_cut(z);
+            d += sign * c;
+            dd -= sign * f * z;
+        }
+        // d ln σ_t / d ln σ = σ²/σ_t².
+        (d, dd * kernel.ratio_t)
+    }
+
+    /// The model and its Jacobian at every pixel, in order, at σ = exp(p[6]).
+    fn for_each(&self, p: &Params, mut f: impl FnMut(&PixelSample, f64, Params)) {
+        let Some(first) = self.samples.first() else {
+            return;
+        };
+        let sigma = p[6].exp();
+        let mut kernel = PixelKernel::new(sigma, first);
+        for smp in &self.samples {
+            if !kernel.fits(smp) {
+                kernel = PixelKernel::new(sigma, smp);
+            }
+            let (v, j) = self.eval(p, &kernel, smp);
+            f(smp, v, j);
+        }
+    }
+
+    /// The model and its Jacobian at one pixel, with `kernel` for its footprint at σ = exp(p[6]).
+    fn eval(&self, p: &Params, kernel: &PixelKernel, smp: &PixelSample) -> (f64, Params) {
+        let tau = smp.tau;
+        let e = p[0] + p[1] * tau;
+        let black = p[2] + p[3] * tau;
+        let white = p[4] + p[5] * tau;
+        let step = white - black;
+        let step_at = |x: f64| kernel.step.eval(x);
+        let (c1, d1, s1) = step_at(smp.s - e);
+        let (c2, d2, s2) = step_at(smp.s - e + smp.depth);
+        // The inner ring matters only where its step has not settled to white.
+        let (d, dd) = if c2 < 1.0 {
+            self.inner_fraction(smp.t, kernel)
+        } else {
+            (0.0, 0.0)
+        };
+        let shape = c1 + d * (1.0 - c2);
+        let mut d_e = step * (-d1 + d * d2);
+        let mut d_sigma = step * (s1 - d * s2 + dd * (1.0 - c2));
+        let mut value = black + step * shape;
+        let mut outer = 0.0;
+        if self.outer {
+            let (c3, d3, s3) = step_at(smp.s - e - smp.quiet);
+            let rise = p[7] + p[8] * tau - white;
+            outer = c3;
+            value += rise * c3;
+            d_e -= rise * d3;
+            d_sigma += rise * s3;
+        }
+        let jac = Params::from([
+            d_e,
+            d_e * tau,
+            1.0 - shape,
+            (1.0 - shape) * tau,
+            shape - outer,
+            (shape - outer) * tau,
+            d_sigma,
+            outer,
+            outer * tau,
+        ]);
+        (value, jac)
+    }
+
+    /// Cost, JᵀJ and Jᵀr at `p` in one pass (JᵀJ by its lower triangle, mirrored).
+    fn pass(&self, p: &Params) -> (f64, SMatrix<f64, NP, NP>, Params) {
+        let mut cost = 0.0;
+        let mut h = SMatrix::<f64, NP, NP>::zeros();
+        let mut grad = Params::zeros();
+        self.for_each(p, |smp, v, j| {
+            let r = v - smp.value;
+            cost += r * r;
+            h.syger(1.0, &j, &j, 1.0);
+            grad += j * r;
+        });
+        h.fill_upper_triangle_with_lower_triangle();
+        pin_background(self.outer, &mut h, &mut grad);
+        (cost, h, grad)
+    }
+}
+
+impl EdgeResiduals for PixelModel {
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    fn ripple(&self) -> Ripple {
+        PIXEL_RIPPLE
+    }
+
+    fn each_residual(&self, p: &Params, f: &mut dyn FnMut(f64, f64)) {
+        self.for_each(p, |smp, v, _| {
+            f(smp.s - (p[0] + p[1] * smp.tau), v - smp.value)
+        });
+    }
+
+    /// σ no smaller than `PIXEL_MIN_SIGMA_PX`. Why: the pixels' own footprint is in the model,
+    /// so an image with no blur at all (a render without defocus) fits σ → 0, where the model
+    /// stops depending on σ and ln σ would wander off; at the bound the model is within a
+    /// fraction of a percent of the unblurred one.
+    fn bound(&self, p: &mut Params) {
+        p[6] = p[6].max(PIXEL_MIN_SIGMA_PX.ln());
+    }
+
+    fn cost(&self, p: &Params) -> f64 {
+        let (cost, h, grad) = self.pass(p);
+        *self.last.borrow_mut() = Some((*p, h, grad));
+        cost
+    }
+
+    fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params) {
+        if let Some((at, h, grad)) = *self.last.borrow()
+            && at == *p
+        {
+            return (h, grad);
+        }
+        let (_, h, grad) = self.pass(p);
+        (h, grad)
+    }
+
+    fn free(&self) -> usize {
+        if self.outer {
+            NP
+        } else {
+            NP - BACKGROUND.len()
+        }
+    }
+
+    /// As [`correlation_inflation`], over the pixel grid: the variance factor of a mean over a
+    /// field whose correlation reaches `INFLATION_LAGS` pixels, 1 + Σ ρ(dx, dy) over the offsets
+    /// of the (2L + 1)² neighbourhood, from the residuals. Without interpolation neighbouring
+    /// samples share no pixel, so this is what the image's own correlations (JPEG, demosaicing,
+    /// sharpening) and the model's leftovers leave. Why not the profile fit's separable
+    /// (1 + 2ρ_x)(1 + 2ρ_y): JPEG's correlations are not separable (the diagonal neighbours
+    /// correlate less than ρ_x·ρ_y) and turn negative at lag 2, and the product over-predicted
+    /// the corners' spread (`tests/corner_covariance.rs`, see `pixel_model`).
+    fn inflation(&self, p: &Params) -> f64 {
+        let mut residual = Vec::with_capacity(self.samples.len());
+        self.for_each(p, |smp, v, _| residual.push(v - smp.value));
+        let total: f64 = residual.iter().map(|r| r * r).sum();
+        // A row's samples hold consecutive x, so the pixel at x is found by offset.
+        let find = |k: usize, y: i32, x: i32| -> Option<usize> {
+            let &(yk, start, end) = self.rows.get(k)?;
+            let first = self.samples[start].x;
+            if yk != y || x < first {
+                return None;
+            }
+            let j = start + (x - first) as usize;
+            (j < end && self.samples[j].x == x).then_some(j)
+        };
+        const L: i32 = INFLATION_LAGS;
+        let mut sum = 0.0;
+        for (k, &(y, start, end)) in self.rows.iter().enumerate() {
+            for i in start..end {
+                let x = self.samples[i].x;
+                // Half of the neighbourhood: the other half is the same pairs the other way.
+                for dy in 0..=L {
+                    for dx in -L..=L {
+                        if dy == 0 && dx <= 0 {
+                            continue;
+                        }
+                        if let Some(j) = find(k + dy as usize, y + dy, x + dx) {
+                            sum += residual[i] * residual[j];
+                        }
+                    }
+                }
+            }
+        }
+        (1.0 + 2.0 * sum / total).clamp(1.0, MAX_INFLATION)
+    }
+}
+
+/// The pixel model's smallest blur, ideal pixels: above the 0.05 px below which `solve` takes a
+/// fit for something other than an edge (for the profile fit, whose bilinear reads add their own
+/// blur of about 0.3 px, a sharper edge cannot be), so that a sharp image's edges pass.
+const PIXEL_MIN_SIGMA_PX: f64 = 0.06;
+
+/// How far (pixels) the pixel model's [`EdgeResiduals::inflation`] takes the residuals'
+/// correlation to reach.
+const INFLATION_LAGS: i32 = 1;
+/// The profile fit's largest factor, (1 + 2·0.95)².
+const MAX_INFLATION: f64 = 8.41;
 
 /// How much more the fit's parameters vary than independent samples would let them: neighbouring
 /// samples share pixels (bilinear reads one pixel apart), and blur-free sensor noise that passed
@@ -1126,8 +1712,9 @@ fn correlation_inflation(model: &EdgeModel, p: &Params, samples: &[Sample]) -> f
 /// Levels from the black ring's middle, the quiet zone's outer part (out to `white_out`) and the
 /// background (from `background_from`, if the window sees it), a one-pixel blur, the edge where
 /// the detector put it.
-fn initial_guess(
-    samples: &[Sample],
+fn initial_guess<S>(
+    samples: &[S],
+    level: impl Fn(&S) -> (f64, f64),
     cell: f64,
     reach_in: f64,
     white_out: f64,
@@ -1136,8 +1723,9 @@ fn initial_guess(
     let mean = |keep: &dyn Fn(f64) -> bool| {
         let (sum, n) = samples
             .iter()
-            .filter(|s| keep(s.s))
-            .fold((0.0, 0.0), |(sum, n), s| (sum + s.value, n + 1.0));
+            .map(&level)
+            .filter(|&(s, _)| keep(s))
+            .fold((0.0, 0.0), |(sum, n), (_, value)| (sum + value, n + 1.0));
         if n > 0.0 { sum / n } else { f64::NAN }
     };
     let (near, far) = ((0.3 * cell).min(0.5 * reach_in), (0.7 * cell).min(reach_in));
@@ -1215,6 +1803,89 @@ mod tests {
                     "param {k}: {num} vs {}",
                     j[k]
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn pixel_model_jacobian_matches_finite_differences() {
+        let corners = [
+            Point2::new(0.0, 0.0),
+            Point2::new(64.0, 0.0),
+            Point2::new(62.0, -60.0),
+            Point2::new(1.0, -63.0),
+        ];
+        let to_image = TagHomography::from_corners(&corners).unwrap();
+        let geometry = EdgeGeometry {
+            a: corners[0],
+            b: corners[1],
+            centre: Vector2::new(32.0, -32.0),
+            cell_along: 8.0,
+            cell_across: 7.5,
+            inner_white: vec![false, true, true, false, true, false, true, false],
+            to_image: &to_image,
+            edge: 0,
+            cells: 8,
+            quiet_zone_cells: 1.0,
+        };
+        // Footprints along a pixel row (b = 0), nearly so (the narrow box's expansion), and
+        // turned (the exact two-box form); samples on all three steps and at cell boundaries.
+        let samples: Vec<PixelSample> = [
+            (7.0, -1.0, 1.0, 0.0),
+            (15.5, -7.2, 0.99, 0.05),
+            (24.1, 0.3, 0.8, 0.6),
+            (30.0, 2.5, 0.72, 0.69),
+            (40.2, -8.1, 0.95, 0.31),
+            (8.3, 6.9, 0.8, 0.6),
+            (31.9, 9.5, 1.0, 0.0),
+            (47.8, -7.6, 0.6, 0.8),
+        ]
+        .iter()
+        .map(|&(t, s, wa, wb)| PixelSample {
+            x: 0,
+            tau: t / 64.0 - 0.5,
+            t,
+            s,
+            value: 0.0,
+            depth: 7.5 + 0.01 * t,
+            quiet: 7.6 - 0.01 * t,
+            wa,
+            wb,
+            var_t: (wb * wb + wa * wa) / 12.0,
+        })
+        .collect();
+        let model = PixelModel {
+            samples,
+            transitions: transitions(
+                &geometry.inner_white,
+                &geometry.inner_boundaries(&Vector2::new(1.0, 0.0)),
+            ),
+            outer: true,
+            rows: Rows::new(),
+            last: std::cell::RefCell::new(None),
+        };
+        for sigma in [0.4f64, 1.7] {
+            let p = Params::from([0.3, -0.2, 40.0, 3.0, 180.0, -5.0, sigma.ln(), 30.0, 4.0]);
+            for sample in &model.samples {
+                let kernel = |q: &Params| PixelKernel::new(q[6].exp(), sample);
+                let (_, j) = model.eval(&p, &kernel(&p), sample);
+                for k in 0..NP {
+                    let h = 1e-6;
+                    let (mut a, mut b) = (p, p);
+                    a[k] += h;
+                    b[k] -= h;
+                    let value = |q: &Params| model.eval(q, &kernel(q), sample).0;
+                    let num = (value(&a) - value(&b)) / (2.0 * h);
+                    // As in `pixel_footprint`'s test: the approximate Φ's slope differs from φ
+                    // by ~1e-5 of the step, here ~150 grey levels.
+                    assert!(
+                        (num - j[k]).abs() < 5e-3 + 1e-5 * num.abs(),
+                        "σ {sigma} t {} s {} param {k}: {num} vs {}",
+                        sample.t,
+                        sample.s,
+                        j[k]
+                    );
+                }
             }
         }
     }

@@ -11,7 +11,7 @@ use analytic_common::*;
 use common::*;
 use digsight_vision::render::analytic::{self, AnalyticSettings, Psf};
 use digsight_vision::render::{RenderSettings, render};
-use digsight_vision::{Detector, DetectorSettings};
+use digsight_vision::{Detector, DetectorSettings, RefineSettings};
 
 const SIGMAS: [f64; 3] = [0.4, 1.0, 2.0];
 
@@ -66,7 +66,8 @@ fn renders(
 
 /// Refined-corner bias (px) of the one-cell quiet zone on dark steel (0.1) and on grey (0.35),
 /// per σ, and of the renderers' default plate (one more cell of white) on grey.
-fn table(renderer: Renderer) -> Vec<(f64, Cell, Cell, Cell)> {
+/// The last is the wide plate refined without the background's step, on the same renders.
+fn table(renderer: Renderer) -> Vec<(f64, Cell, Cell, Cell, Cell)> {
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     println!("{renderer:?}, no noise, 16 phases; refined corners, px");
     println!(
@@ -78,6 +79,12 @@ fn table(renderer: Renderer) -> Vec<(f64, Cell, Cell, Cell)> {
             let [dark, grey, wide] = [(0.0, 0.1), (0.0, 0.35), (1.0, 0.35)].map(|(m, bg)| {
                 measure_with(&mut detector, &renders(renderer, sigma, m, bg), &modelling()).1
             });
+            let plain = measure_with(
+                &mut detector,
+                &renders(renderer, sigma, 1.0, 0.35),
+                &RefineSettings::default(),
+            )
+            .1;
             println!(
                 "{sigma:6.1} |              {:6.4} {:+7.4} {:6.4} |               {:6.4} {:+7.4} {:6.4} |               {:6.4} {:+7.4} {:6.4}",
                 dark.bias,
@@ -90,7 +97,7 @@ fn table(renderer: Renderer) -> Vec<(f64, Cell, Cell, Cell)> {
                 wide.outward,
                 wide.rms
             );
-            (sigma, dark, grey, wide)
+            (sigma, dark, grey, wide, plain)
         })
         .collect()
 }
@@ -118,13 +125,13 @@ fn check(renderer: Renderer, before: [[f64; 3]; 3]) {
     let rows = table(renderer);
     println!("{renderer:?}: bias before → after, px");
     println!("blur σ | quiet zone on 0.1 | quiet zone on 0.35 | wide plate on 0.35");
-    for (i, (sigma, dark, grey, wide)) in rows.iter().enumerate() {
+    for (i, (sigma, dark, grey, wide, _)) in rows.iter().enumerate() {
         println!(
             "{sigma:6.1} |  {:6.4} → {:6.4} |   {:6.4} → {:6.4} |    {:6.4} → {:6.4}",
             before[i][0], dark.bias, before[i][1], grey.bias, before[i][2], wide.bias
         );
     }
-    for (i, (sigma, dark, grey, wide)) in rows.into_iter().enumerate() {
+    for (sigma, dark, grey, wide, plain) in rows {
         for (what, cell) in [("on 0.1", &dark), ("on 0.35", &grey), ("wide", &wide)] {
             assert_eq!(cell.found, PHASES, "{renderer:?} {what}, σ {sigma}");
         }
@@ -135,11 +142,14 @@ fn check(renderer: Renderer, before: [[f64; 3]; 3]) {
                 cell.bias
             );
         }
+        // Modelling the background costs a wide plate nothing: against the same corner fit
+        // without it, on the same renders (the figures of before the pixel model, `before`,
+        // are the profile fit's, whose phase ripple hid in its mean).
         assert!(
-            wide.bias <= before[i][2] + WIDE_MARGIN_PX,
-            "{renderer:?} wide plate, σ {sigma}: bias {:.4}, before {:.4}",
+            wide.bias <= plain.bias + WIDE_MARGIN_PX,
+            "{renderer:?} wide plate, σ {sigma}: bias {:.4}, without the background's step {:.4}",
             wide.bias,
-            before[i][2]
+            plain.bias
         );
     }
 }
@@ -160,7 +170,7 @@ fn one_cell_quiet_zone_on_the_supersampler() {
 /// the white. A quiet zone that is no width at all is refused, not fitted.
 #[test]
 fn the_background_level_and_the_quiet_zone_setting() {
-    use digsight_vision::{RefineError, RefineSettings, TagFamily, refine_corners};
+    use digsight_vision::{RefineError, TagFamily, refine_corners};
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     let sigma = 1.0;
     // Mean over the four edges of every phase's fitted background step, relative to the contrast.

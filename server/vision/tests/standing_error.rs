@@ -30,15 +30,23 @@ struct CellResult {
     /// Means over the edges: fitted blur σ, the odd misfit's edge move (px) and the standing σ.
     sigma: f64,
     odd_px: f64,
+    even_px: f64,
     standing_px: f64,
 }
 
-fn measure(detector: &mut Detector, psf: Psf, distance: f64, noise: f64) -> CellResult {
+fn measure(
+    detector: &mut Detector,
+    refine: &RefineSettings,
+    psf: Psf,
+    distance: f64,
+    noise: f64,
+) -> CellResult {
     let mut scene = board_ahead(tag36h11(0, 0.46), distance, 20f64.to_radians());
     scene.markers[0].pose = turned(&scene.markers[0].pose, 0.0, 10f64.to_radians());
     let (mut nees, mut nees_without, mut observed, mut predicted) = (0.0, 0.0, 0.0, 0.0);
     let mut refined = 0;
-    let (mut sigma, mut odd_px, mut standing_px, mut edges) = (0.0, 0.0, 0.0, 0.0);
+    let (mut sigma, mut odd_px, mut even_px, mut standing_px, mut edges) =
+        (0.0, 0.0, 0.0, 0.0, 0.0);
     for k in 0..PHASES {
         let camera = phased_camera(k);
         let settings = AnalyticSettings {
@@ -64,7 +72,7 @@ fn measure(detector: &mut Detector, psf: Psf, distance: f64, noise: f64) -> Cell
             else {
                 continue;
             };
-            let Ok(fit) = refine_corners(&r.image, &camera, &d, &RefineSettings::default()) else {
+            let Ok(fit) = refine_corners(&r.image, &camera, &d, refine) else {
                 continue;
             };
             errors.push(SVector::<f64, 8>::from_fn(|i, _| {
@@ -74,7 +82,9 @@ fn measure(detector: &mut Detector, psf: Psf, distance: f64, noise: f64) -> Cell
             for e in &fit.edges {
                 sigma += e.sigma_px;
                 odd_px +=
-                    e.misfit_odd * e.sigma_px * (2.0 * std::f64::consts::PI).sqrt() / e.contrast;
+                    e.misfit_shape * e.sigma_px * (2.0 * std::f64::consts::PI).sqrt() / e.contrast;
+                even_px += e.misfit_asymmetric * e.sigma_px * (2.0 * std::f64::consts::PI).sqrt()
+                    / e.contrast;
                 standing_px += e.standing_px;
                 edges += 1.0;
             }
@@ -105,19 +115,33 @@ fn measure(detector: &mut Detector, psf: Psf, distance: f64, noise: f64) -> Cell
         predicted: (predicted / m).sqrt(),
         sigma: sigma / edges,
         odd_px: odd_px / edges,
+        even_px: even_px / edges,
         standing_px: standing_px / edges,
     }
 }
 
 #[test]
-fn the_standing_covariance_covers_what_a_static_camera_keeps() {
+fn the_standing_covariance_covers_what_a_static_camera_keeps_pixel_model() {
+    check(&RefineSettings::default(), "pixel model (the default)");
+}
+
+#[test]
+fn the_standing_covariance_covers_what_a_static_camera_keeps_profile_fit() {
+    let profile = RefineSettings {
+        pixel_model: false,
+        ..RefineSettings::default()
+    };
+    check(&profile, "profile fit");
+}
+
+fn check(refine: &RefineSettings, label: &str) {
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     println!(
-        "standing error of refined corners, analytic renders, 0.46 m tag36h11 yaw 20° pitch 10°, \
-         {PHASES} phases × {DRAWS} noise draws; NEES/8 of the draws' mean error"
+        "{label}: standing error of refined corners, analytic renders, 0.46 m tag36h11 yaw 20° \
+         pitch 10°, {PHASES} phases × {DRAWS} noise draws; NEES/8 of the draws' mean error"
     );
     println!(
-        "PSF       σ px  dist  noise | phases  observed  predicted | NEES/8  without | edge σ  odd px  standing px"
+        "PSF       σ px  dist  noise | phases  observed  predicted | NEES/8  without | edge σ  shape px  asym px  standing px"
     );
     let mut rows = Vec::new();
     for sigma in [0.4, 1.0, 2.0] {
@@ -137,9 +161,9 @@ fn the_standing_covariance_covers_what_a_static_camera_keeps() {
             ),
         ] {
             for (distance, noise) in [(5.0, 2.0), (10.0, 2.0), (10.0, 8.0), (20.0, 2.0)] {
-                let c = measure(&mut detector, psf, distance, noise);
+                let c = measure(&mut detector, refine, psf, distance, noise);
                 println!(
-                    "{name:9} {sigma:4.1} {distance:5.0} {noise:6.1} | {:6} {:9.4} {:10.4} | {:6.2} {:7.2} | {:6.3} {:7.4} {:7.4}",
+                    "{label:7.7} {name:9} {sigma:4.1} {distance:5.0} {noise:6.1} | {:6} {:9.4} {:10.4} | {:6.2} {:7.2} | {:6.3} {:7.4} {:7.4} {:7.4}",
                     c.refined,
                     c.observed,
                     c.predicted,
@@ -147,6 +171,7 @@ fn the_standing_covariance_covers_what_a_static_camera_keeps() {
                     c.nees_without,
                     c.sigma,
                     c.odd_px,
+                    c.even_px,
                     c.standing_px
                 );
                 rows.push((name, sigma, distance, noise, c));
@@ -155,16 +180,17 @@ fn the_standing_covariance_covers_what_a_static_camera_keeps() {
     }
     // The safe side is held: no cell's standing error is outside what the covariance says
     // (NEES/8 ≤ 1 would be exact; 16 phases leave about ±0.25 of statistical spread). The model
-    // is a bound, so some cells are conservative (measured 0.04–0.85, 2026-12); without the
-    // standing part 25 of the 36 cells were over-confident, up to 23×.
+    // is a bound, so some cells are conservative. Measured 2026-12: pixel model 0.03–0.69
+    // (without the standing part 12 of 36 cells over 1.25, up to 35×); profile fit 0.04–0.85
+    // (without it 25 of 36 over, up to 23×).
     for (name, sigma, distance, noise, c) in &rows {
         assert_eq!(
             c.refined, PHASES,
-            "{name} σ {sigma} {distance} m noise {noise}"
+            "{label}: {name} σ {sigma} {distance} m noise {noise}"
         );
         assert!(
             c.nees <= 1.25,
-            "{name} σ {sigma} {distance} m noise {noise}: NEES/8 {:.2}, standing error {:.4} px \
+            "{label}: {name} σ {sigma} {distance} m noise {noise}: NEES/8 {:.2}, standing error {:.4} px \
              observed against {:.4} predicted",
             c.nees,
             c.observed,
