@@ -111,10 +111,10 @@ impl Played {
         self.fixes().find(|m| m["frame"].as_u64() == Some(n))
     }
 
-    /// Frames whose Fix was guidance (status ok).
+    /// Frames whose Fix was guidance ([`is_guidance`]).
     fn ok_frames(&self) -> BTreeSet<u64> {
         self.fixes()
-            .filter(|m| m["status"] == "ok")
+            .filter(|m| is_guidance(m))
             .filter_map(|m| m["frame"].as_u64())
             .collect()
     }
@@ -124,7 +124,7 @@ impl Played {
         let last_ok = self
             .messages
             .iter()
-            .filter(|(_, m)| m["status"] == "ok" && m["frame"].as_u64() < Some(frame))
+            .filter(|(_, m)| is_guidance(m) && m["frame"].as_u64() < Some(frame))
             .map(|(at, _)| *at)
             .next_back()
             .expect("guidance before the fault");
@@ -149,6 +149,18 @@ fn has(fix: &serde_json::Value, code: &str) -> bool {
 /// Guidance over a span of frames: at least 80 % of the frames that got a Fix were `ok`, and at
 /// least half of the span got one (under load the estimator skips a frame, which then has no
 /// Fix, rather than fall behind: counting `ok` frames alone would fail a busy machine).
+/// A Fix of this frame's teeth: `ok`, or `degraded` only because the reference tooth's 3σz is
+/// above the design's tolerance. Why the second: these tests are about faults, and on the
+/// simulated site the honest σz (corners' standing error included, issue 15) is 10 mm against a
+/// ±30 mm tolerance, so a frame's geometry can tip it either way without any fault.
+fn is_guidance(f: &serde_json::Value) -> bool {
+    f["status"] == "ok"
+        || (f["status"] == "degraded"
+            && f["reasons"]
+                .as_array()
+                .is_some_and(|r| r.iter().all(|r| r["code"] == "uncertainty_too_large")))
+}
+
 fn assert_guided(played: &Played, frames: std::ops::Range<u64>, what: &str) {
     let with_fix = frames
         .clone()
@@ -324,7 +336,7 @@ fn ten_percent_of_the_frames_lost() {
             assert!(has(f, "camera_down"), "{f}");
             counted.0 += 1;
         } else {
-            assert_eq!(f["status"], "ok", "{f}");
+            assert!(is_guidance(f), "{f}");
             counted.1 += 1;
         }
     }
@@ -336,7 +348,7 @@ fn ten_percent_of_the_frames_lost() {
     // A whole frame lost between two guided ones is a 200 ms gap: the stream did not go stale
     // for it (after a camera-down frame the last valid Fix is older, and stale is right).
     for n in (0..38u64).filter(|&n| lost_whole(n)) {
-        let ok = |k: u64| played.of_frame(k).is_some_and(|f| f["status"] == "ok");
+        let ok = |k: u64| played.of_frame(k).is_some_and(is_guidance);
         if !(ok(n - 1) && ok(n + 1)) {
             continue;
         }

@@ -281,10 +281,14 @@ fn the_calibration_term_covers_a_wrong_calibration_and_its_absence_does_not() {
         "frames lost: {}",
         FRAMES - samples.len() as u64
     );
+    // Over-confidence is held to the band. Below it, 15 % is allowed: the image part of the
+    // covariance now carries the corners' standing error as a bound (issue 15; on these outdoor
+    // renders the corners' NEES/8 against it is 0.57–1.06, `vision/tests/standing_error.rs` says
+    // why it is a bound), so the mean sits a little under the exact figure (measured 2.58).
+    let lowest = 0.85 * band.0;
     assert!(
-        (band.0..=band.1).contains(&with_term),
-        "with the calibration term, mean NEES {with_term:.3} is outside [{:.3}, {:.3}]",
-        band.0,
+        (lowest..=band.1).contains(&with_term),
+        "with the calibration term, mean NEES {with_term:.3} is outside [{lowest:.3}, {:.3}]",
         band.1
     );
     assert!(

@@ -64,3 +64,47 @@ fn predicted_corner_covariance_matches_the_spread() {
     println!("pooled spread / predicted = {pooled:.3}");
     assert!((0.9..1.1).contains(&pooled), "{pooled}");
 }
+
+/// The whole covariance, standing part included, against the corners' error from the truth over
+/// outdoor renders (clutter, uneven light, JPEG and noise fresh in every render): what a solve
+/// from one frame is told. The standing part is a bound (`tests/standing_error.rs`), so the NEES
+/// may sit under 1; it must not sit over it, and without the standing part it does at 10–15 m.
+#[test]
+fn the_whole_covariance_covers_the_error_from_the_truth() {
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let camera = paper_camera();
+    println!("outdoor renders, 20 per row; NEES/8 of the corners' error from the truth");
+    println!("distance  yaw  whole covariance  without the standing part");
+    let mut without_over = 0;
+    for distance in [3.0, 5.0, 10.0, 15.0] {
+        for yaw_deg in [0.0f64, 35.0] {
+            let scene = board_ahead(tag36h11(0, 0.46), distance, yaw_deg.to_radians());
+            let (mut whole, mut without) = (0.0, 0.0);
+            const RENDERS: u64 = 20;
+            for seed in 0..RENDERS {
+                let r = render_ahead(&scene, &RenderSettings::outdoor(seed));
+                let truth = r
+                    .truth_for(digsight_vision::TagFamily::Tag36h11, 0)
+                    .unwrap()
+                    .corners;
+                let d = detector.detect(&r.image).unwrap();
+                let d = d.iter().find(|d| d.id == 0).unwrap();
+                let f = refine_corners(&r.image, &camera, d, &RefineSettings::default()).unwrap();
+                let e = SVector::<f64, 8>::from_fn(|i, _| {
+                    let v = f.corners[i / 2] - truth[i / 2];
+                    if i % 2 == 0 { v.x } else { v.y }
+                });
+                let chi = |c: SMatrix<f64, 8, 8>| (e.transpose() * c.try_inverse().unwrap() * e)[0];
+                whole += chi(f.covariance) / 8.0;
+                without += chi(f.covariance - f.standing_covariance) / 8.0;
+            }
+            let (whole, without) = (whole / RENDERS as f64, without / RENDERS as f64);
+            println!("{distance:6.1} m {yaw_deg:4.0}°  {whole:16.2}  {without:25.2}");
+            // 20 renders of 8 coordinates: the mean's statistical spread is about ±0.1.
+            assert!(whole < 1.25, "NEES/8 {whole:.2} at {distance} m {yaw_deg}°");
+            without_over += usize::from(without > 1.1);
+        }
+    }
+    // Measured 2026-12: whole 0.57–1.06, without 0.81–1.33 (over 1.1 at 10 and 15 m).
+    assert!(without_over >= 2, "the standing part covered nothing");
+}
