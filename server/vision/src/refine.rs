@@ -969,15 +969,23 @@ trait EdgeResiduals {
     fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params);
     /// Parameters the fit estimates.
     fn free(&self) -> usize;
-    /// [`correlation_inflation`] for the model's samples.
-    fn inflation(&self, p: &Params) -> f64;
+    /// [`correlation_inflation`] for the model's samples, from their `residuals`.
+    fn inflation(&self, residuals: &[Residual]) -> f64;
     /// Moves a candidate back inside the model's domain; by default it has no bounds.
     fn bound(&self, _p: &mut Params) {}
-    /// Calls `f` with every sample's offset across the edge fitted at `p` (px, outwards) and
-    /// its residual there (model − image), for [`coherent_misfit`].
-    fn each_residual(&self, p: &Params, f: &mut dyn FnMut(f64, f64));
+    /// Every sample's [`Residual`] at `p`, in the samples' order: one pass of the model, which
+    /// the covariance's correlation and the misfit share.
+    fn residuals(&self, p: &Params) -> Vec<Residual>;
     /// The sampling's sub-pixel phase ripple, for [`standing_error_px`].
     fn ripple(&self) -> Ripple;
+}
+
+/// A sample's offset across the edge fitted at `p` (px, outwards) and its residual there
+/// (model − image, grey levels).
+#[derive(Debug, Clone, Copy)]
+struct Residual {
+    across: f64,
+    value: f64,
 }
 
 /// A sharp edge's standing error from the sampling's sub-pixel phase, A·exp(−k σ²) with σ the
@@ -1003,12 +1011,15 @@ impl EdgeResiduals for ProfileFit<'_> {
         PROFILE_RIPPLE
     }
 
-    fn each_residual(&self, p: &Params, f: &mut dyn FnMut(f64, f64)) {
+    fn residuals(&self, p: &Params) -> Vec<Residual> {
         let inner = self.model.inner_fractions(p[6].exp());
-        for smp in self.samples {
-            let r = self.model.eval(p, smp, inner[smp.profile]).0 - smp.value;
-            f(smp.s - (p[0] + p[1] * smp.tau), r);
-        }
+        self.samples
+            .iter()
+            .map(|smp| Residual {
+                across: smp.s - (p[0] + p[1] * smp.tau),
+                value: self.model.eval(p, smp, inner[smp.profile]).0 - smp.value,
+            })
+            .collect()
     }
 
     fn cost(&self, p: &Params) -> f64 {
@@ -1032,8 +1043,8 @@ impl EdgeResiduals for ProfileFit<'_> {
         self.model.free()
     }
 
-    fn inflation(&self, p: &Params) -> f64 {
-        correlation_inflation(self.model, p, self.samples)
+    fn inflation(&self, residuals: &[Residual]) -> f64 {
+        correlation_inflation(self.samples, residuals)
     }
 }
 
@@ -1100,10 +1111,11 @@ fn solve(
     let (h, _) = model.normal_equations(&p);
     let n = model.len();
     let noise = cost / (n as f64 - model.free() as f64);
-    let inflation = model.inflation(&p);
+    let residuals = model.residuals(&p);
+    let inflation = model.inflation(&residuals);
     let cov = h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
-    let misfit = coherent_misfit(model, &p);
+    let misfit = coherent_misfit(&residuals, p[6].exp());
     let standing_px = standing_error_px(&misfit, contrast, sigma, g.cell_across, model.ripple());
     // Background minus white at the edge's ends (it is linear along the edge), against its
     // standard error and the fraction of the contrast that would not matter.
@@ -1190,23 +1202,19 @@ struct Misfit {
 /// fitted edge: the mean residual, paired with its mirror bin into odd and even parts, each
 /// squared less its noise (the bins' own variances over their counts), weighted by the edge's
 /// gradient there.
-fn coherent_misfit(model: &impl EdgeResiduals, p: &Params) -> Misfit {
-    let sigma = p[6].exp();
+fn coherent_misfit(residuals: &[Residual], sigma: f64) -> Misfit {
     let half_bins = ((MISFIT_REACH_SIGMA * sigma + 1.0) / MISFIT_BIN_PX).ceil() as usize;
     let reach = half_bins as f64 * MISFIT_BIN_PX;
     let bins = 2 * half_bins;
     let mut sum = vec![0.0; bins];
     let mut sum_sq = vec![0.0; bins];
     let mut count = vec![0usize; bins];
-    model.each_residual(p, &mut |across, r| {
-        if across.abs() >= reach {
-            return;
-        }
-        let bin = (((across + reach) / MISFIT_BIN_PX) as usize).min(bins - 1);
-        sum[bin] += r;
-        sum_sq[bin] += r * r;
+    for r in residuals.iter().filter(|r| r.across.abs() < reach) {
+        let bin = (((r.across + reach) / MISFIT_BIN_PX) as usize).min(bins - 1);
+        sum[bin] += r.value;
+        sum_sq[bin] += r.value * r.value;
         count[bin] += 1;
-    });
+    }
     // (mean, variance of the mean) of a bin.
     let stats = |b: usize| {
         let n = count[b] as f64;
@@ -1581,10 +1589,15 @@ impl EdgeResiduals for PixelModel {
         PIXEL_RIPPLE
     }
 
-    fn each_residual(&self, p: &Params, f: &mut dyn FnMut(f64, f64)) {
+    fn residuals(&self, p: &Params) -> Vec<Residual> {
+        let mut out = Vec::with_capacity(self.samples.len());
         self.for_each(p, |smp, v, _| {
-            f(smp.s - (p[0] + p[1] * smp.tau), v - smp.value)
+            out.push(Residual {
+                across: smp.s - (p[0] + p[1] * smp.tau),
+                value: v - smp.value,
+            })
         });
+        out
     }
 
     /// σ no smaller than `PIXEL_MIN_SIGMA_PX`. Why: the pixels' own footprint is in the model,
@@ -1627,9 +1640,8 @@ impl EdgeResiduals for PixelModel {
     /// (1 + 2ρ_x)(1 + 2ρ_y): JPEG's correlations are not separable (the diagonal neighbours
     /// correlate less than ρ_x·ρ_y) and turn negative at lag 2, and the product over-predicted
     /// the corners' spread (`tests/corner_covariance.rs`, see `pixel_model`).
-    fn inflation(&self, p: &Params) -> f64 {
-        let mut residual = Vec::with_capacity(self.samples.len());
-        self.for_each(p, |smp, v, _| residual.push(v - smp.value));
+    fn inflation(&self, residuals: &[Residual]) -> f64 {
+        let residual: Vec<f64> = residuals.iter().map(|r| r.value).collect();
         let total: f64 = residual.iter().map(|r| r * r).sum();
         // A row's samples hold consecutive x, so the pixel at x is found by offset.
         let find = |k: usize, y: i32, x: i32| -> Option<usize> {
@@ -1679,12 +1691,8 @@ const MAX_INFLATION: f64 = 8.41;
 /// through JPEG is correlated over a few pixels. From the residuals' lag-one correlations across
 /// the edge (within a profile) and along it (between neighbouring profiles), as
 /// (1 + 2ρ_across)(1 + 2ρ_along), the variance factor of a mean of an AR(1)-like sequence.
-fn correlation_inflation(model: &EdgeModel, p: &Params, samples: &[Sample]) -> f64 {
-    let inner = model.inner_fractions(p[6].exp());
-    let residual: Vec<f64> = samples
-        .iter()
-        .map(|s| model.eval(p, s, inner[s.profile]).0 - s.value)
-        .collect();
+fn correlation_inflation(samples: &[Sample], residuals: &[Residual]) -> f64 {
+    let residual: Vec<f64> = residuals.iter().map(|r| r.value).collect();
     let total: f64 = residual.iter().map(|r| r * r).sum();
     let (mut across, mut along) = (0.0, 0.0);
     for i in 1..samples.len() {
@@ -1742,27 +1750,34 @@ fn initial_guess<S>(
 mod tests {
     use super::*;
 
-    #[test]
-    fn model_jacobian_matches_finite_differences() {
-        let corners = [
-            Point2::new(0.0, 0.0),
-            Point2::new(64.0, 0.0),
-            Point2::new(62.0, -60.0),
-            Point2::new(1.0, -63.0),
-        ];
-        let to_image = TagHomography::from_corners(&corners).unwrap();
-        let geometry = EdgeGeometry {
-            a: corners[0],
-            b: corners[1],
+    /// A slightly perspective tag of 8-px cells, for the Jacobian checks of both models.
+    const JACOBIAN_TAG: [Point2<f64>; 4] = [
+        Point2::new(0.0, 0.0),
+        Point2::new(64.0, 0.0),
+        Point2::new(62.0, -60.0),
+        Point2::new(1.0, -63.0),
+    ];
+
+    /// Its bottom edge, with an inner ring of both colours.
+    fn jacobian_geometry(to_image: &TagHomography) -> EdgeGeometry<'_> {
+        EdgeGeometry {
+            a: JACOBIAN_TAG[0],
+            b: JACOBIAN_TAG[1],
             centre: Vector2::new(32.0, -32.0),
             cell_along: 8.0,
             cell_across: 7.5,
             inner_white: vec![false, true, true, false, true, false, true, false],
-            to_image: &to_image,
+            to_image,
             edge: 0,
             cells: 8,
             quiet_zone_cells: 1.0,
-        };
+        }
+    }
+
+    #[test]
+    fn model_jacobian_matches_finite_differences() {
+        let to_image = TagHomography::from_corners(&JACOBIAN_TAG).unwrap();
+        let geometry = jacobian_geometry(&to_image);
         let model = EdgeModel {
             geometry: &geometry,
             profile_t: vec![7.0, 15.5, 30.0, 40.2],
@@ -1809,25 +1824,8 @@ mod tests {
 
     #[test]
     fn pixel_model_jacobian_matches_finite_differences() {
-        let corners = [
-            Point2::new(0.0, 0.0),
-            Point2::new(64.0, 0.0),
-            Point2::new(62.0, -60.0),
-            Point2::new(1.0, -63.0),
-        ];
-        let to_image = TagHomography::from_corners(&corners).unwrap();
-        let geometry = EdgeGeometry {
-            a: corners[0],
-            b: corners[1],
-            centre: Vector2::new(32.0, -32.0),
-            cell_along: 8.0,
-            cell_across: 7.5,
-            inner_white: vec![false, true, true, false, true, false, true, false],
-            to_image: &to_image,
-            edge: 0,
-            cells: 8,
-            quiet_zone_cells: 1.0,
-        };
+        let to_image = TagHomography::from_corners(&JACOBIAN_TAG).unwrap();
+        let geometry = jacobian_geometry(&to_image);
         // Footprints along a pixel row (b = 0), nearly so (the narrow box's expansion), and
         // turned (the exact two-box form); samples on all three steps and at cell boundaries.
         let samples: Vec<PixelSample> = [
