@@ -44,10 +44,9 @@ enum Corners {
 }
 
 /// Whether correct tags beside the faulty one must pass the gate with the refined corners'
-/// covariance. Not yet: in clean frames that covariance is over-confident and good benchmark
-/// tags fail at χ² 40–50 (issue 15 items 1–2, being rewritten in `refine.rs`); switch this on
-/// with the honest error model. The faulty tag must be rejected with either model now.
-const GOOD_KEPT_WITH_REFINED: bool = false;
+/// covariance. They must since the corners carry their standing error (the sharp edge's phase
+/// ripple, `refine.rs`): before it, good benchmark tags failed at χ² 40–50 in clean frames.
+const GOOD_KEPT_WITH_REFINED: bool = true;
 
 fn detector() -> Detector {
     Detector::new(DetectorSettings::default()).unwrap()
@@ -513,43 +512,28 @@ fn pass_rate(layout: Layout, distance: f64, corners: Corners, frames: u64) -> (u
     (passed, seen)
 }
 
-/// Measures the acceptance side on a few frames (the figures are in the output); the ≥ 99.9 %
-/// claim needs the honest corner error model of issue 15 item 2 and many more frames: see
-/// [`correct_tags_pass_the_gate_at_every_distance`].
+/// The acceptance side with both corner models on both layouts at every distance, every
+/// correct tag passing: a sample of `GATE_FRAMES` frames per row (default 12, about 2 min; the
+/// README's figure is from 500: `GATE_FRAMES=500 cargo test --release --workspace --locked
+/// --test gate -- --nocapture correct_tags`). Issue 15 asks ≥ 99.9 %; on this sample that is
+/// every one.
 #[test]
-fn correct_tags_in_clean_frames_pass_the_gate_with_the_papers_model() {
-    for distance in [5.0, 10.0, 15.0] {
-        for corners in [Corners::Paper, Corners::Refined] {
-            let (passed, seen) = pass_rate(Layout::A, distance, corners, 4);
-            // The paper's model passes every correct tag (χ² ≤ 0.4). The refined corners are
-            // over-confident on these frames (40–82 % pass, χ² median 11–62): printed, not held,
-            // until issue 15's error model lands; `correct_tags_pass_the_gate_at_every_distance`
-            // holds them to 99.9 %.
-            if corners == Corners::Paper {
-                assert_eq!(passed, seen, "{distance} m, paper's model");
-            }
-            assert!(seen > 0, "{distance} m: no correct tag seen");
-        }
-    }
-}
-
-/// Issue 15 item 4's acceptance side, to be switched on with the corner error model of item 2:
-/// `cargo test --release -p digsight-network --test gate -- --ignored` (`GATE_FRAMES`, default
-/// 500 frames per row, sets the sample; the paper's model is printed beside for comparison).
-#[test]
-#[ignore = "fails until the corner error model is honest (issue 15 item 2)"]
-fn correct_tags_pass_the_gate_at_every_distance() {
+fn correct_tags_in_clean_frames_pass_the_gate_at_every_distance() {
     let frames = std::env::var("GATE_FRAMES")
         .ok()
         .and_then(|f| f.parse().ok())
-        .unwrap_or(500);
+        .unwrap_or(12);
     let mut failures = Vec::new();
     for layout in [Layout::A, Layout::B] {
         for distance in [5.0, 10.0, 15.0] {
-            pass_rate(layout, distance, Corners::Paper, frames);
-            let (passed, seen) = pass_rate(layout, distance, Corners::Refined, frames);
-            if (passed as f64) < 0.999 * seen as f64 {
-                failures.push(format!("{layout:?} {distance} m: {passed}/{seen}"));
+            for corners in [Corners::Paper, Corners::Refined] {
+                let (passed, seen) = pass_rate(layout, distance, corners, frames);
+                assert!(seen > 0, "{layout:?} {distance} m: no correct tag seen");
+                if (passed as f64) < 0.999 * seen as f64 {
+                    failures.push(format!(
+                        "{layout:?} {distance} m {corners:?}: {passed}/{seen}"
+                    ));
+                }
             }
         }
     }

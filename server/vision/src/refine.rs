@@ -1170,11 +1170,20 @@ const PROFILE_RIPPLE: Ripple = Ripple {
     amplitude_px: 0.065,
     decay_per_px2: 1.9,
 };
-/// ...for the pixel model, which has the pixel's footprint in its model, 0.002–0.009 px at
-/// σ 0.4 (observed, noise included) and nothing measurable beyond σ 1...
+/// ...for the pixel model, which has the pixel's footprint in its model: 0.002–0.009 px at σ 0.4
+/// when the blur is the Gaussian, disk or box it expects (the analytic renderer), but 0.02–0.03
+/// px at a fitted σ of 0.45–0.7 and ≈ 0.01 at 1 when the image was filtered after it was sampled
+/// — a discrete Gaussian kernel on the pixels, as the supersampling renderer and many other
+/// tools blur (and as a camera's demosaicing and sharpening do): the blurred edge is then
+/// piecewise linear between the pixels, no smooth profile fits it, and a fit locked to one
+/// sub-pixel phase (a near-axis-aligned edge) lands off by an amount that changes with that
+/// phase. One image cannot tell the two apart (the fitted σ absorbs the mismatch, the residuals
+/// stay at the noise), so the bound is the filtered case's: measured by `tests/gate.rs`'s clean
+/// frames (σ 0.3–1.4, NEES/8 of the corners 0.5–1.3 with it, 1.4–5 without) and held by
+/// `correct_tags_in_clean_frames_pass_the_gate_at_every_distance`...
 const PIXEL_RIPPLE: Ripple = Ripple {
-    amplitude_px: 0.008,
-    decay_per_px2: 1.9,
+    amplitude_px: 0.036,
+    decay_per_px2: 1.0,
 };
 /// ...a soft edge on small cells, where the inner ring's and the quiet zone's blurred steps reach
 /// the edge and their tails are the wrong shape: K·σ·(σ / cell)², 0.016–0.026 px at σ 2 on
