@@ -63,38 +63,7 @@ fn renders_the_prototype_at_10_m_and_the_estimator_finds_the_truth_within_3_sigm
     assert_eq!(truth[0]["corners"]["bench"].as_array().unwrap().len(), 4);
 
     let config = prototype_b_config();
-    let out = digsight(&[
-        "estimate",
-        "--config",
-        config.to_str().unwrap(),
-        "--frames",
-        frames.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let lines = json_lines(&stdout(&out));
-    assert_eq!(lines.len(), 3);
-    for (line, t) in lines.iter().zip(&truth) {
-        assert_eq!(line["status"], "ok", "{line}");
-        let body = line["bodies"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|b| b["name"] == "dipper")
-            .expect("the stick body is reported");
-        let p = Vector3::from_fn(|i, _| body["position"][i].as_f64().unwrap());
-        let truth_centre = Vector3::from_fn(|i, _| t["centre"][i].as_f64().unwrap());
-        let c = Matrix3::from_fn(|r, k| body["covariance"][r][k].as_f64().unwrap());
-        let e = p - truth_centre;
-        for i in 0..3 {
-            let sigma = c[(i, i)].sqrt();
-            assert!(
-                e[i].abs() < 3.0 * sigma,
-                "frame {}: axis {i} error {:.4} m, 1σ {sigma:.4} m",
-                t["frame"],
-                e[i]
-            );
-        }
-    }
+    assert_estimates_cover_the_truth(&config, &frames, &truth);
 
     let out = digsight(&[
         "sim",
@@ -118,6 +87,91 @@ fn renders_the_prototype_at_10_m_and_the_estimator_finds_the_truth_within_3_sigm
             .flat_map(|p| p.as_array().unwrap())
             .all(|s| s.as_f64().unwrap() > 0.0)
     );
+}
+
+/// `digsight estimate` on the folder: every frame ok, the stick body's position within 3σ of its
+/// covariance of the truth on every axis.
+fn assert_estimates_cover_the_truth(
+    config: &std::path::Path,
+    frames: &std::path::Path,
+    truth: &[serde_json::Value],
+) {
+    let out = digsight(&[
+        "estimate",
+        "--config",
+        config.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let lines = json_lines(&stdout(&out));
+    assert_eq!(lines.len(), truth.len());
+    for (line, t) in lines.iter().zip(truth) {
+        assert_eq!(line["status"], "ok", "{line}");
+        let body = line["bodies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|b| b["name"] == "dipper")
+            .expect("the stick body is reported");
+        let p = Vector3::from_fn(|i, _| body["position"][i].as_f64().unwrap());
+        let truth_centre = Vector3::from_fn(|i, _| t["centre"][i].as_f64().unwrap());
+        let c = Matrix3::from_fn(|r, k| body["covariance"][r][k].as_f64().unwrap());
+        let e = p - truth_centre;
+        for i in 0..3 {
+            let sigma = c[(i, i)].sqrt();
+            assert!(
+                e[i].abs() < 3.0 * sigma,
+                "frame {}: axis {i} error {:.4} m, 1σ {sigma:.4} m",
+                t["frame"],
+                e[i]
+            );
+        }
+    }
+}
+
+/// The clean camera on the first renderer and the independent analytic renderer, layout A (one
+/// benchmark tag, the cab solved from it), the stick marker static: sharp frames whose refined
+/// corners are within a few hundredths of a pixel, and the estimator covers the truth.
+#[test]
+fn the_clean_and_analytic_renderers_make_frames_the_estimator_solves() {
+    for renderer in ["clean", "analytic"] {
+        let dir = tempfile::tempdir().unwrap();
+        let frames = dir.path().join("frames");
+        let out = digsight(&[
+            "sim",
+            "prototype",
+            "--layout",
+            "a",
+            "--distance",
+            "10",
+            "--frames",
+            "2",
+            "--height-jitter",
+            "0",
+            "--yaw-jitter-deg",
+            "0",
+            "--renderer",
+            renderer,
+            "--out",
+            frames.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{renderer}: {}", stderr(&out));
+        let scene: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(frames.join("scene.json")).unwrap())
+                .unwrap();
+        assert_eq!(scene["renderer"], renderer);
+        // Clean frames: 0.004 px refined on the analytic renderer, ≈ 0.025 on the first (its
+        // blur is applied to the pixels and its 4×4 rays quantise the edges).
+        let refined = scene["corner_error_vs_truth"]["refined"]["rms_px"]
+            .as_f64()
+            .unwrap();
+        assert!(refined < 0.05, "{renderer}: refined corners {refined} px");
+        let truth = json_lines(&std::fs::read_to_string(frames.join("truth.jsonl")).unwrap());
+        // Static: the same pose in both frames.
+        assert_eq!(truth[0]["centre"], truth[1]["centre"]);
+        assert_estimates_cover_the_truth(&prototype_a_config(), &frames, &truth);
+    }
 }
 
 #[test]

@@ -358,6 +358,16 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--layout", choices=["a", "b"], default="b")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--renderer",
+        choices=["outdoor", "clean", "analytic"],
+        default="outdoor",
+        help="how the frames are made (`digsight sim prototype --renderer`): the supersampling renderer's "
+        "outdoor or clean camera, or the independent analytic renderer (clean camera)",
+    )
+    ap.add_argument("--static", action="store_true",
+                    help="the stick marker at one pose in every frame (fresh sensor noise only)")
+    ap.add_argument("--accuracy-only", action="store_true", help="no timing: accuracy columns only")
     ap.add_argument("--folder", type=Path, help="frame folder (rendered there if it has no scene.json)")
     ap.add_argument("--repeat", type=int, default=3, help="compute-only timed passes (median per frame)")
     ap.add_argument(
@@ -380,17 +390,24 @@ def main() -> None:
 
     ensure_binary(args.digsight)
     digsight = str(args.digsight)
-    folder = args.folder or REPO / f"target/bench-opencv/{args.layout}-{args.distance:g}m-{args.frames}f-seed{args.seed}"
+    still = "-static" if args.static else ""
+    folder = args.folder or REPO / (f"target/bench-opencv/{args.renderer}-{args.layout}-{args.distance:g}m{still}-"
+                                    f"{args.frames}f-seed{args.seed}")
     commands = []
     if not (folder / "scene.json").exists():
         cmd = [digsight, "sim", "prototype", "--layout", args.layout, "--distance", f"{args.distance:g}",
-               "--frames", str(args.frames), "--seed", str(args.seed), "--out", str(folder)]
+               "--frames", str(args.frames), "--seed", str(args.seed), "--renderer", args.renderer,
+               "--out", str(folder)]
+        if args.static:
+            cmd += ["--height-jitter", "0", "--yaw-jitter-deg", "0"]
         print(run(cmd).stdout.strip(), file=sys.stderr)
     scene = json.loads((folder / "scene.json").read_text())
     site = ["--layout", scene["layout"]] if scene["layout"] else ["--config", scene["config"]]
     commands.append(shlex.join([digsight, "sim", "prototype", *site, "--distance",
                                 f"{scene['distance_m']:g}", "--frames", str(scene["frames"]), "--seed",
-                                str(scene["seed"]), "--out", str(folder)]))
+                                str(scene["seed"]), "--renderer", scene.get("renderer", "outdoor"),
+                                "--height-jitter", f"{scene['height_jitter_m']:g}", "--yaw-jitter-deg",
+                                f"{scene['yaw_jitter_deg']:g}", "--out", str(folder)]))
     truth = {t["frame"]: t for t in map(json.loads, (folder / "truth.jsonl").read_text().splitlines())}
     config = scene["config"]
     cameras = [c["name"] for c in scene["cameras"]]
@@ -431,15 +448,20 @@ def main() -> None:
     # OpenCV's own worker threads: none; where two cores are used, a thread per camera instead,
     # as digsight does (detectMarkers and solvePnP release the GIL).
     cv2.setNumThreads(1)
+    detections = {}
     all_cpus = os.sched_getaffinity(0)
     modes = {"1": [("1 core", {min(all_cpus)})], "all": [(f"{len(all_cpus)} cores", all_cpus)]}
     modes["both"] = modes["1"] + modes["all"]
     modes = modes[args.cores]
+    if args.accuracy_only:
+        modes = []
+        for r in refinements:
+            _, detections_once = time_opencv(OpenCvPipeline(scene, r), frames, images, None, end_to_end=False)
+            detections[r] = detections_once
 
     pipes = {r: OpenCvPipeline(scene, r) for r in refinements}
     timing: dict = {}
-    detections = {}
-    for cfg in configs.values():
+    for cfg in configs.values() if modes else []:
         commands.append(shlex.join([digsight, "sim", "bench", "--config", cfg, "--frames", str(folder), "--repeat", "1"]))
     for mode, cpus in modes:
         os.sched_setaffinity(0, cpus)
@@ -480,13 +502,20 @@ def main() -> None:
 
     # --- the tables
     render = scene["corner_error_vs_truth"]
+    camera_text = {
+        "outdoor": "`RenderSettings::outdoor` (defocus σ 2 px, read noise 8 grey levels, contrast 0.12/0.55, JPEG 75, "
+        "cluttered background; a fresh noise seed per image)",
+        "clean": "the supersampling renderer's clean camera (4×4 supersampling, Gaussian blur σ 0.6 px on the pixels, "
+        "noise σ 2 grey levels, no JPEG, even background; fresh noise per image)",
+        "analytic": "the analytic renderer (exact area coverage ⊗ Gaussian PSF σ 0.6 px, noise σ 2 grey levels; "
+        "fresh noise per image)",
+    }[scene.get("renderer", "outdoor")]
     cam0 = scene["cameras"][0]
     out = []
     out.append(
         (f"Layout {scene['layout'].upper()}" if scene["layout"] else f"Site {Path(config).name}") + f", stick marker centred at (0.5, {scene['distance_m']:g}, 1.0) m "
         f"± {scene['height_jitter_m']:g} m height, ± {scene['yaw_jitter_deg']:g}° yaw, {len(frames)} frames × "
-        f"{len(cameras)} cameras {cam0['width']}×{cam0['height']} (f {cam0['fx']:g} px), `RenderSettings::outdoor` (defocus σ 2 px, read noise 8 "
-        f"grey levels, contrast 0.12/0.55, JPEG 75, cluttered background; a fresh noise seed per image)."
+        f"{len(cameras)} cameras {cam0['width']}×{cam0['height']} (f {cam0['fx']:g} px), {camera_text}."
     )
     out.append("")
     head = "| pipeline | corner error (px) | depth RMS | depth p95 | lost |"
@@ -516,7 +545,7 @@ def main() -> None:
     for name, result in digsight_runs.items():
         d = result["stats"]
         for label, (stats, _, _, r) in accuracy.items():
-            speed = "; ".join(f"{fps(timing[m][name])[0] / fps(timing[m][r])[0]:.2f}×" for m, _ in modes)
+            speed = "; ".join(f"{fps(timing[m][name])[0] / fps(timing[m][r])[0]:.2f}×" for m, _ in modes) or "–"
             out.append(f"| {name} | {label} | {speed} | {stats['rms'] / d['rms']:.2f}× | {stats['p95'] / d['p95']:.2f}× |")
     out.append("")
     shipped = digsight_runs["digsight"]

@@ -21,6 +21,7 @@ use std::time::Instant;
 
 use anyhow::{Context, anyhow, bail};
 use clap::Args;
+use digsight_vision::render::analytic::{self, AnalyticSettings, Psf};
 use digsight_vision::render::placement::{facing, turned};
 use digsight_vision::render::{RenderSettings, TruthTag, render};
 use digsight_vision::{Detection, Detector, refine_detections};
@@ -63,12 +64,92 @@ pub struct PrototypeArgs {
     /// The marker's yaw (about its vertical axis) varies uniformly by ± this much, degrees.
     #[arg(long, default_value_t = 5.0)]
     pub yaw_jitter_deg: f64,
+    /// How the frames are made: `outdoor` (the supersampling renderer's outdoor camera: defocus
+    /// σ 2 px, clutter, uneven light, noise 8, JPEG 75), `clean` (the same renderer, issue 15's
+    /// clean camera: Gaussian blur 0.6 px applied to the pixels, noise σ 2, 4×4 supersampling,
+    /// no JPEG, an even background) or `analytic` (the second, independent renderer: exact area
+    /// coverage convolved with a Gaussian PSF of σ 0.6 px, noise σ 2).
+    #[arg(long, value_enum, default_value_t = Renderer::Outdoor)]
+    pub renderer: Renderer,
     /// `png` or `pgm`.
     #[arg(long, default_value = "png")]
     pub format: String,
     /// The folder to fill (created; must be empty or absent).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// Which renderer and camera `sim prototype` makes its frames with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Renderer {
+    Outdoor,
+    Clean,
+    Analytic,
+}
+
+/// Issue 15's clean camera: blur σ 0.6 px, noise σ 2 grey levels.
+const CLEAN_BLUR_PX: f64 = 0.6;
+const CLEAN_NOISE: f64 = 2.0;
+
+impl Renderer {
+    /// The settings of the supersampling renderer for camera `index` and noise `seed`.
+    fn supersampled(self, index: usize, seed: u64) -> RenderSettings {
+        match self {
+            Renderer::Clean => RenderSettings {
+                defocus_sigma_px: CLEAN_BLUR_PX,
+                read_noise: CLEAN_NOISE,
+                seed,
+                ..RenderSettings::clean()
+            },
+            // Cameras fixed on the cab see the same background in every frame, as in the
+            // simulator; the sensor noise is new in every image.
+            _ => RenderSettings {
+                background_seed: Some(0x5eed_0000 + index as u64),
+                ..RenderSettings::outdoor(seed)
+            },
+        }
+    }
+
+    fn analytic(seed: u64) -> AnalyticSettings {
+        AnalyticSettings {
+            psf: Psf::Gaussian {
+                sigma_px: CLEAN_BLUR_PX,
+            },
+            noise_grey_levels: CLEAN_NOISE,
+            seed,
+            ..AnalyticSettings::default()
+        }
+    }
+
+    fn render(
+        self,
+        camera: &digsight_vision::CameraModel,
+        t_world_camera: &Isometry3<f64>,
+        world: &digsight_vision::render::Scene,
+        index: usize,
+        seed: u64,
+    ) -> anyhow::Result<digsight_vision::render::Rendered> {
+        Ok(match self {
+            Renderer::Analytic => {
+                analytic::render(camera, t_world_camera, world, &Renderer::analytic(seed))?
+            }
+            _ => render(
+                camera,
+                t_world_camera,
+                world,
+                &self.supersampled(index, seed),
+            )?,
+        })
+    }
+
+    /// The settings as `scene.json` states them.
+    fn description(self) -> anyhow::Result<serde_json::Value> {
+        Ok(match self {
+            Renderer::Analytic => serde_json::to_value(Renderer::analytic(0))?,
+            _ => serde_json::to_value(self.supersampled(0, 0))?,
+        })
+    }
 }
 
 #[derive(Debug, Args)]
@@ -245,14 +326,10 @@ pub fn prototype(args: &PrototypeArgs) -> anyhow::Result<()> {
         let world = scene.scene(&frame_state, |_| false);
         let mut corners = std::collections::BTreeMap::new();
         for (i, camera) in scene.cameras.iter().enumerate() {
-            let settings = RenderSettings {
-                // Cameras fixed on the cab see the same background in every frame, as in the
-                // simulator; the sensor noise is new in every image.
-                background_seed: Some(0x5eed_0000 + i as u64),
-                ..RenderSettings::outdoor(rng.next_u64())
-            };
             let t_world_camera = scene.camera_pose(i, &frame_state);
-            let rendered = render(&camera.model, &t_world_camera, &world, &settings)
+            let rendered = args
+                .renderer
+                .render(&camera.model, &t_world_camera, &world, i, rng.next_u64())
                 .with_context(|| format!("frame {n}: rendering camera {:?}", camera.name))?;
             let path = args
                 .out
@@ -449,10 +526,6 @@ fn scene_description(
             })
         })
         .collect();
-    let settings = RenderSettings {
-        background_seed: Some(0x5eed_0000),
-        ..RenderSettings::outdoor(0)
-    };
     Ok(json!({
         "config": std::fs::canonicalize(config).unwrap_or_else(|_| config.to_path_buf()),
         // The sample layout rendered (null when `--config` named another site).
@@ -466,9 +539,10 @@ fn scene_description(
                         the tag; corners in AprilTag's order (bottom-left, bottom-right, \
                         top-right, top-left of the upright tag); pixels with (0, 0) at the centre \
                         of the top-left pixel",
-        "render_settings": settings,
-        "render_settings_note": "per image: `seed` is fresh; `background_seed` is 0x5eed0000 + \
-                                 the camera's index",
+        "renderer": args.renderer,
+        "render_settings": args.renderer.description()?,
+        "render_settings_note": "per image: `seed` is fresh; an outdoor `background_seed` is \
+                                 0x5eed0000 + the camera's index",
         "corner_error_vs_truth": {
             "apriltag": raw_error,
             "refined": refined_error,
