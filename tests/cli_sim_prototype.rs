@@ -18,21 +18,7 @@ fn json_lines(text: &str) -> Vec<serde_json::Value> {
 fn renders_the_prototype_at_10_m_and_the_estimator_finds_the_truth_within_3_sigma() {
     let dir = tempfile::tempdir().unwrap();
     let frames = dir.path().join("frames");
-    let out = digsight(&[
-        "sim",
-        "prototype",
-        "--layout",
-        "b",
-        "--distance",
-        "10",
-        "--frames",
-        "3",
-        "--seed",
-        "7",
-        "--out",
-        frames.to_str().unwrap(),
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
+    render_prototype(&frames, &["--layout", "b", "--frames", "3", "--seed", "7"]);
     for camera in ["bench", "stick"] {
         for n in 0..3 {
             let image = frames.join(camera).join(format!("{n:06}.png"));
@@ -89,6 +75,15 @@ fn renders_the_prototype_at_10_m_and_the_estimator_finds_the_truth_within_3_sigm
     );
 }
 
+/// `digsight sim prototype` with the stick marker at 10 m and `args` into `frames`, which it
+/// must fill.
+fn render_prototype(frames: &std::path::Path, args: &[&str]) {
+    let out_args = ["--distance", "10", "--out", frames.to_str().unwrap()];
+    let all = [&["sim", "prototype"][..], args, &out_args[..]].concat();
+    let out = digsight(&all);
+    assert!(out.status.success(), "{args:?}: {}", stderr(&out));
+}
+
 /// `digsight estimate` on the folder: every frame ok, the stick body's position within 3σ of its
 /// covariance of the truth on every axis.
 fn assert_estimates_cover_the_truth(
@@ -138,25 +133,9 @@ fn the_clean_and_analytic_renderers_make_frames_the_estimator_solves() {
     for renderer in ["clean", "analytic"] {
         let dir = tempfile::tempdir().unwrap();
         let frames = dir.path().join("frames");
-        let out = digsight(&[
-            "sim",
-            "prototype",
-            "--layout",
-            "a",
-            "--distance",
-            "10",
-            "--frames",
-            "2",
-            "--height-jitter",
-            "0",
-            "--yaw-jitter-deg",
-            "0",
-            "--renderer",
-            renderer,
-            "--out",
-            frames.to_str().unwrap(),
-        ]);
-        assert!(out.status.success(), "{renderer}: {}", stderr(&out));
+        let still = ["--height-jitter", "0", "--yaw-jitter-deg", "0"];
+        let layout = ["--layout", "a", "--frames", "2", "--renderer", renderer];
+        render_prototype(&frames, &[&layout[..], &still[..]].concat());
         let scene: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(frames.join("scene.json")).unwrap())
                 .unwrap();
