@@ -49,7 +49,7 @@ fn renders_the_prototype_at_10_m_and_the_estimator_finds_the_truth_within_3_sigm
     assert_eq!(truth[0]["corners"]["bench"].as_array().unwrap().len(), 4);
 
     let config = prototype_b_config();
-    assert_estimates_cover_the_truth(&config, &frames, &truth);
+    let _ = assert_estimates_cover_the_truth(&config, &frames, &truth);
 
     let out = digsight(&[
         "sim",
@@ -85,12 +85,12 @@ fn render_prototype(frames: &std::path::Path, args: &[&str]) {
 }
 
 /// `digsight estimate` on the folder: every frame ok, the stick body's position within 3σ of its
-/// covariance of the truth on every axis.
+/// covariance of the truth on every axis. Returns each frame's error, estimate − truth.
 fn assert_estimates_cover_the_truth(
     config: &std::path::Path,
     frames: &std::path::Path,
     truth: &[serde_json::Value],
-) {
+) -> Vec<Vector3<f64>> {
     let out = digsight(&[
         "estimate",
         "--config",
@@ -101,6 +101,7 @@ fn assert_estimates_cover_the_truth(
     assert!(out.status.success(), "{}", stderr(&out));
     let lines = json_lines(&stdout(&out));
     assert_eq!(lines.len(), truth.len());
+    let mut errors = Vec::new();
     for (line, t) in lines.iter().zip(truth) {
         assert_eq!(line["status"], "ok", "{line}");
         let body = line["bodies"]
@@ -122,7 +123,9 @@ fn assert_estimates_cover_the_truth(
                 e[i]
             );
         }
+        errors.push(e);
     }
+    errors
 }
 
 /// The clean camera on the first renderer and the independent analytic renderer, layout A (one
@@ -130,7 +133,10 @@ fn assert_estimates_cover_the_truth(
 /// corners are within a few hundredths of a pixel, and the estimator covers the truth.
 #[test]
 fn the_clean_and_analytic_renderers_make_frames_the_estimator_solves() {
-    for renderer in ["clean", "analytic"] {
+    // Refined corners' RMS error and the height error allowed, ~3× what each renderer gives
+    // (0.025 px and 0.17 cm on the first renderer's clean frames: its blur on the pixels and its
+    // 4×4 rays; 0.004 px and 0.03 cm on the analytic renderer's smooth blur).
+    for (renderer, corner_px, height_m) in [("clean", 0.075, 0.005), ("analytic", 0.012, 0.001)] {
         let dir = tempfile::tempdir().unwrap();
         let frames = dir.path().join("frames");
         let still = ["--height-jitter", "0", "--yaw-jitter-deg", "0"];
@@ -140,16 +146,20 @@ fn the_clean_and_analytic_renderers_make_frames_the_estimator_solves() {
             serde_json::from_str(&std::fs::read_to_string(frames.join("scene.json")).unwrap())
                 .unwrap();
         assert_eq!(scene["renderer"], renderer);
-        // Clean frames: 0.004 px refined on the analytic renderer, ≈ 0.025 on the first (its
-        // blur is applied to the pixels and its 4×4 rays quantise the edges).
         let refined = scene["corner_error_vs_truth"]["refined"]["rms_px"]
             .as_f64()
             .unwrap();
-        assert!(refined < 0.05, "{renderer}: refined corners {refined} px");
+        assert!(
+            refined < corner_px,
+            "{renderer}: refined corners {refined} px"
+        );
         let truth = json_lines(&std::fs::read_to_string(frames.join("truth.jsonl")).unwrap());
         // Static: the same pose in both frames.
         assert_eq!(truth[0]["centre"], truth[1]["centre"]);
-        assert_estimates_cover_the_truth(&prototype_a_config(), &frames, &truth);
+        let errors = assert_estimates_cover_the_truth(&prototype_a_config(), &frames, &truth);
+        for e in errors {
+            assert!(e.z.abs() < height_m, "{renderer}: height error {} m", e.z);
+        }
     }
 }
 

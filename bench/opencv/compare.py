@@ -448,6 +448,7 @@ def main() -> None:
     # OpenCV's own worker threads: none; where two cores are used, a thread per camera instead,
     # as digsight does (detectMarkers and solvePnP release the GIL).
     cv2.setNumThreads(1)
+    pipes = {r: OpenCvPipeline(scene, r) for r in refinements}
     detections = {}
     all_cpus = os.sched_getaffinity(0)
     modes = {"1": [("1 core", {min(all_cpus)})], "all": [(f"{len(all_cpus)} cores", all_cpus)]}
@@ -456,10 +457,8 @@ def main() -> None:
     if args.accuracy_only:
         modes = []
         for r in refinements:
-            _, detections_once = time_opencv(OpenCvPipeline(scene, r), frames, images, None, end_to_end=False)
-            detections[r] = detections_once
+            _, detections[r] = time_opencv(pipes[r], frames, images, None, end_to_end=False)
 
-    pipes = {r: OpenCvPipeline(scene, r) for r in refinements}
     timing: dict = {}
     for cfg in configs.values() if modes else []:
         commands.append(shlex.join([digsight, "sim", "bench", "--config", cfg, "--frames", str(folder), "--repeat", "1"]))
@@ -509,6 +508,8 @@ def main() -> None:
         "noise σ 2 grey levels, no JPEG, even background; fresh noise per image)",
         "analytic": "the analytic renderer (exact area coverage ⊗ Gaussian PSF σ 0.6 px, noise σ 2 grey levels; "
         "fresh noise per image)",
+        "opencv": "OpenCV's own tag drawing (`bench/opencv/opencv_render.py`: generateImageMarker, 4×4 supersampled "
+        "warpPerspective, GaussianBlur σ 0.6 px on the pixels, noise σ 2 grey levels)",
     }[scene.get("renderer", "outdoor")]
     cam0 = scene["cameras"][0]
     out = []
@@ -539,8 +540,8 @@ def main() -> None:
     for label, (stats, sigma_u, lost, r) in accuracy.items():
         out.append(row(f"OpenCV {label}", f"{sigma_u:.3f}", stats, lost, r))
     out.append("")
-    out.append("| digsight run | vs OpenCV | speed ratio digsight / OpenCV (compute; " + "; ".join(m for m, _ in modes)
-               + ") | depth RMS ratio OpenCV / digsight | p95 ratio |")
+    speed_head = "speed ratio digsight / OpenCV (compute; " + "; ".join(m for m, _ in modes) + ")" if modes else "speed"
+    out.append(f"| digsight run | vs OpenCV | {speed_head} | depth RMS ratio OpenCV / digsight | p95 ratio |")
     out.append("|---|---|---|---|---|")
     for name, result in digsight_runs.items():
         d = result["stats"]

@@ -4,7 +4,7 @@
 //! mirrored IPPE pose as the start — while the good tags are kept, and what it must keep: correct
 //! tags in clean frames (the acceptance side, a Monte Carlo over sub-pixel phases).
 //!
-//! "Clean" is issue 15's: Gaussian blur 0.6 px, sensor noise σ 2 grey levels, 4×4 supersampling,
+//! "Clean" is issue 15's (`RenderSettings::sharp`): Gaussian blur 0.6 px, sensor noise σ 2 grey levels, 4×4 supersampling,
 //! no JPEG, an even background. Faults are made in the image ([`tamper`]), so the detector and
 //! the edge refinement measure them as they would on a camera's picture; every χ² is printed.
 
@@ -24,16 +24,6 @@ use digsight_vision::{
 use image::GrayImage;
 use nalgebra::{Isometry3, Matrix3, Point3, Vector2, Vector3, Vector6};
 
-/// Issue 15's clean frames.
-fn clean(seed: u64) -> RenderSettings {
-    RenderSettings {
-        defocus_sigma_px: 0.6,
-        read_noise: 2.0,
-        seed,
-        ..RenderSettings::clean()
-    }
-}
-
 /// Which corner error model the frame's observations carry.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Corners {
@@ -42,11 +32,6 @@ enum Corners {
     /// The paper's model: independent corners at σ_u = 0.2 px.
     Paper,
 }
-
-/// Whether correct tags beside the faulty one must pass the gate with the refined corners'
-/// covariance. They must since the corners carry their standing error (the sharp edge's phase
-/// ripple, `refine.rs`): before it, good benchmark tags failed at χ² 40–50 in clean frames.
-const GOOD_KEPT_WITH_REFINED: bool = true;
 
 fn detector() -> Detector {
     Detector::new(DetectorSettings::default()).unwrap()
@@ -115,7 +100,13 @@ fn observe(
         world
             .markers
             .extend(extra.iter().filter(|e| e.0 == c).map(|e| e.1.clone()));
-        let rendered = render(model, &pose, &world, &clean(seed * 8 + i as u64)).unwrap();
+        let rendered = render(
+            model,
+            &pose,
+            &world,
+            &RenderSettings::sharp(seed * 8 + i as u64),
+        )
+        .unwrap();
         let image = tamper(c, &rendered);
         let mut found: Vec<Detection> = det.detect(&image).unwrap();
         refine_detections(&image, model, &mut found, &RefineSettings::default());
@@ -175,8 +166,9 @@ fn table(scene: &Scene, sol: &Solution) -> String {
         .join("\n")
 }
 
-/// The faulty (camera, marker, tag) observations rejected first, and (with the paper's corner
-/// model, or once [`GOOD_KEPT_WITH_REFINED`]) every other observation an inlier.
+/// The faulty (camera, marker, tag) observations rejected, and every other observation an
+/// inlier, with either corner model (with the refined corners since they carry their standing
+/// error, `refine.rs`: before it, good benchmark tags failed at χ² 40–50 in clean frames).
 fn assert_only_rejected(
     scene: &Scene,
     sol: &Solution,
@@ -188,14 +180,6 @@ fn assert_only_rejected(
         .iter()
         .map(|r| (r.camera, r.marker, r.tag_id))
         .collect();
-    assert!(
-        rejected.starts_with(expected),
-        "{corners:?}:\n{}",
-        table(scene, sol)
-    );
-    if corners == Corners::Refined && !GOOD_KEPT_WITH_REFINED {
-        return;
-    }
     assert_eq!(rejected, expected, "{corners:?}:\n{}", table(scene, sol));
     for o in sol.observations() {
         let wanted = expected.contains(&(o.camera, o.marker, o.tag_id));
@@ -294,9 +278,7 @@ fn rejected_with_either_model(
         assert_only_rejected(scene, &sol, corners, &[expected]);
         let chi2 = sol.rejected()[0].chi2;
         assert!(chi2 > 1e3, "χ² {chi2}");
-        if corners == Corners::Paper || GOOD_KEPT_WITH_REFINED {
-            assert!(stick_within_its_covariance(scene, &sol, &machine));
-        }
+        assert!(stick_within_its_covariance(scene, &sol, &machine));
     }
 }
 
@@ -335,9 +317,7 @@ fn one_board_tag_shifted_by_1_or_2_px_is_rejected_and_the_others_kept() {
                 continue;
             }
             assert_only_rejected(&scene, &sol, corners, &[(scene.bench, scene.benchmark, 1)]);
-            if corners == Corners::Paper || GOOD_KEPT_WITH_REFINED {
-                assert!(stick_within_its_covariance(&scene, &sol, &machine));
-            }
+            assert!(stick_within_its_covariance(&scene, &sol, &machine));
         }
     }
 }

@@ -1650,8 +1650,7 @@ impl EdgeResiduals for PixelModel {
     /// correlate less than ρ_x·ρ_y) and turn negative at lag 2, and the product over-predicted
     /// the corners' spread (`tests/corner_covariance.rs`, see `pixel_model`).
     fn inflation(&self, residuals: &[Residual]) -> f64 {
-        let residual: Vec<f64> = residuals.iter().map(|r| r.value).collect();
-        let total: f64 = residual.iter().map(|r| r * r).sum();
+        let total = sum_of_squares(residuals);
         // A row's samples hold consecutive x, so the pixel at x is found by offset.
         let find = |k: usize, y: i32, x: i32| -> Option<usize> {
             let &(yk, start, end) = self.rows.get(k)?;
@@ -1674,7 +1673,7 @@ impl EdgeResiduals for PixelModel {
                             continue;
                         }
                         if let Some(j) = find(k + dy as usize, y + dy, x + dx) {
-                            sum += residual[i] * residual[j];
+                            sum += residuals[i].value * residuals[j].value;
                         }
                     }
                 }
@@ -1701,12 +1700,12 @@ const MAX_INFLATION: f64 = 8.41;
 /// the edge (within a profile) and along it (between neighbouring profiles), as
 /// (1 + 2ρ_across)(1 + 2ρ_along), the variance factor of a mean of an AR(1)-like sequence.
 fn correlation_inflation(samples: &[Sample], residuals: &[Residual]) -> f64 {
-    let residual: Vec<f64> = residuals.iter().map(|r| r.value).collect();
-    let total: f64 = residual.iter().map(|r| r * r).sum();
+    let residual = |i: usize| residuals[i].value;
+    let total = sum_of_squares(residuals);
     let (mut across, mut along) = (0.0, 0.0);
     for i in 1..samples.len() {
         if samples[i].profile == samples[i - 1].profile {
-            across += residual[i] * residual[i - 1];
+            across += residual(i) * residual(i - 1);
         }
     }
     // Samples of neighbouring profiles at the same offset across the edge.
@@ -1719,11 +1718,16 @@ fn correlation_inflation(samples: &[Sample], residuals: &[Residual]) -> f64 {
         if samples[i].profile == samples[j].profile + 1
             && (samples[i].s - samples[j].s).abs() < 1e-9
         {
-            along += residual[i] * residual[j];
+            along += residual(i) * residual(j);
         }
     }
     let rho = |c: f64| (c / total).clamp(0.0, 0.95);
     (1.0 + 2.0 * rho(across)) * (1.0 + 2.0 * rho(along))
+}
+
+/// Σ value² of the residuals: the lag-zero term the correlations are measured against.
+fn sum_of_squares(residuals: &[Residual]) -> f64 {
+    residuals.iter().map(|r| r.value * r.value).sum()
 }
 
 /// Levels from the black ring's middle, the quiet zone's outer part (out to `white_out`) and the

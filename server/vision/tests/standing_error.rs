@@ -180,9 +180,11 @@ fn check(refine: &RefineSettings, label: &str) {
     }
     // The safe side is held: no cell's standing error is outside what the covariance says
     // (NEES/8 ≤ 1 would be exact; 16 phases leave about ±0.25 of statistical spread). The model
-    // is a bound, so some cells are conservative. Measured 2026-12: pixel model 0.03–0.66
-    // (without the standing part 12 of 36 cells over 1.25, up to 35×); profile fit 0.04–0.87
-    // (without it 25 of 36 over, up to 23×).
+    // is a bound, so some cells are conservative: the pixel model's phase-ripple term is set by
+    // images filtered after sampling (`refine.rs`, PIXEL_RIPPLE), which this renderer's smooth
+    // blur is not. Measured 2026-12-21: pixel model 0.00–0.37, σ 0.4 cells 0.00–0.07 (without
+    // the standing part 12 of 36 cells over 1.25, up to 35×); profile fit 0.04–0.87 (without it
+    // 25 of 36 over, up to 23×).
     for (name, sigma, distance, noise, c) in &rows {
         assert_eq!(
             c.refined, PHASES,

@@ -88,20 +88,11 @@ pub enum Renderer {
     Analytic,
 }
 
-/// Issue 15's clean camera: blur σ 0.6 px, noise σ 2 grey levels.
-const CLEAN_BLUR_PX: f64 = 0.6;
-const CLEAN_NOISE: f64 = 2.0;
-
 impl Renderer {
     /// The settings of the supersampling renderer for camera `index` and noise `seed`.
     fn supersampled(self, index: usize, seed: u64) -> RenderSettings {
         match self {
-            Renderer::Clean => RenderSettings {
-                defocus_sigma_px: CLEAN_BLUR_PX,
-                read_noise: CLEAN_NOISE,
-                seed,
-                ..RenderSettings::clean()
-            },
+            Renderer::Clean => RenderSettings::sharp(seed),
             // Cameras fixed on the cab see the same background in every frame, as in the
             // simulator; the sensor noise is new in every image.
             _ => RenderSettings {
@@ -111,12 +102,14 @@ impl Renderer {
         }
     }
 
+    /// The clean camera of [`RenderSettings::sharp`], its blur as a true PSF.
     fn analytic(seed: u64) -> AnalyticSettings {
+        let clean = RenderSettings::sharp(seed);
         AnalyticSettings {
             psf: Psf::Gaussian {
-                sigma_px: CLEAN_BLUR_PX,
+                sigma_px: clean.defocus_sigma_px,
             },
-            noise_grey_levels: CLEAN_NOISE,
+            noise_grey_levels: clean.read_noise,
             seed,
             ..AnalyticSettings::default()
         }

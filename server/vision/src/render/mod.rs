@@ -106,6 +106,18 @@ impl RenderSettings {
         }
     }
 
+    /// A clean, static measurement camera as issue 15 describes it (the gate's and the clean
+    /// calibration's frames, `digsight sim prototype --renderer clean`): [`RenderSettings::clean`]
+    /// with a Gaussian blur of σ 0.6 px applied to the pixels and read noise σ 2 grey levels.
+    pub fn sharp(seed: u64) -> Self {
+        RenderSettings {
+            defocus_sigma_px: 0.6,
+            read_noise: 2.0,
+            seed,
+            ..RenderSettings::clean()
+        }
+    }
+
     /// An outdoor camera: defocus, modest contrast, uneven light, sensor noise, JPEG and a
     /// cluttered background, chosen so the detector's corner noise (spread over repeated renders
     /// of a static scene, as the paper's fig. 11 measures it) is in the 0.1–0.2 px the paper found
