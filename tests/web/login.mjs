@@ -63,7 +63,10 @@ run(async (browser) => {
     check(new URL(page.url()).origin === base && new URL(page.url()).pathname === '/', `the login link with next=${next} lands on the operator view`, page.url());
   }
 
-  // Logging out: the next view asks for the token again.
+  // Logging out: the next view asks for the token again. From the login page, which holds no
+  // stream: a view's live stream would try to reconnect once the login ends, and the browser
+  // logs that refused handshake as a console error (a race with the next navigation).
+  await page.goto(`${base}/login/`);
   await page.evaluate(() => fetch('/api/logout', { method: 'POST' }));
   await sleep(100);
   await page.goto(`${base}/review/`);
