@@ -403,11 +403,18 @@ def main() -> None:
         print(run(cmd).stdout.strip(), file=sys.stderr)
     scene = json.loads((folder / "scene.json").read_text())
     site = ["--layout", scene["layout"]] if scene["layout"] else ["--config", scene["config"]]
+    redrawn = scene.get("renderer") == "opencv"
+    # A redrawn folder's frames come from its source folder's `sim prototype`, then opencv_render.
+    made = Path(scene["render_settings"]["source"]) if redrawn else folder
     commands.append(shlex.join([digsight, "sim", "prototype", *site, "--distance",
                                 f"{scene['distance_m']:g}", "--frames", str(scene["frames"]), "--seed",
-                                str(scene["seed"]), "--renderer", scene.get("renderer", "outdoor"),
+                                str(scene["seed"]), "--renderer", "clean" if redrawn else scene.get("renderer", "outdoor"),
                                 "--height-jitter", f"{scene['height_jitter_m']:g}", "--yaw-jitter-deg",
-                                f"{scene['yaw_jitter_deg']:g}", "--out", str(folder)]))
+                                f"{scene['yaw_jitter_deg']:g}", "--out", str(made)]))
+    if redrawn:
+        settings = scene["render_settings"]
+        commands.append(shlex.join(["python3", "bench/opencv/opencv_render.py", str(made), str(folder),
+                                    "--seed", str(settings["seed"]), "--sampling", settings.get("sampling", "grid")]))
     truth = {t["frame"]: t for t in map(json.loads, (folder / "truth.jsonl").read_text().splitlines())}
     config = scene["config"]
     cameras = [c["name"] for c in scene["cameras"]]
@@ -508,8 +515,10 @@ def main() -> None:
         "noise σ 2 grey levels, no JPEG, even background; fresh noise per image)",
         "analytic": "the analytic renderer (exact area coverage ⊗ Gaussian PSF σ 0.6 px, noise σ 2 grey levels; "
         "fresh noise per image)",
-        "opencv": "OpenCV's own tag drawing (`bench/opencv/opencv_render.py`: generateImageMarker, 4×4 supersampled "
-        "warpPerspective, GaussianBlur σ 0.6 px on the pixels, noise σ 2 grey levels)",
+        "opencv": "OpenCV's own tag drawing (`bench/opencv/opencv_render.py`: "
+        f"{scene['render_settings']['tool'] if redrawn else ''}; 4×4 supersampling, "
+        f"{scene['render_settings'].get('sampling', 'grid') if redrawn else ''} sub-pixel samples, "
+        "GaussianBlur σ 0.6 px on the pixels, noise σ 2 grey levels)",
     }[scene.get("renderer", "outdoor")]
     cam0 = scene["cameras"][0]
     out = []
@@ -532,10 +541,13 @@ def main() -> None:
             s += f" {c:.1f} | {e:.1f} |"
         return s
 
-    corners = f"{render['apriltag']['rms_px']:.3f} → {render['refined']['rms_px']:.3f} refined"
+    def px(value):
+        return "?" if value is None else f"{value:.3f}"
+
+    corners = f"{px(render['apriltag']['rms_px'])} → {px(render['refined']['rms_px'])} refined"
     for name, result in digsight_runs.items():
         unrefined = name.endswith("no edge refinement")
-        shown = f"{render['apriltag']['rms_px']:.3f} (AprilTag 3)" if unrefined else corners
+        shown = f"{px(render['apriltag']['rms_px'])} (AprilTag 3)" if unrefined else corners
         out.append(row(name, shown, result["stats"], result["lost"], name))
     for label, (stats, sigma_u, lost, r) in accuracy.items():
         out.append(row(f"OpenCV {label}", f"{sigma_u:.3f}", stats, lost, r))

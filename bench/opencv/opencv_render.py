@@ -4,13 +4,20 @@ accuracy figures can be checked on images no digsight code made.
 Every image of the folder is drawn anew from its `truth.jsonl` (each tag's true image corners,
 per camera and frame) and nothing else of digsight's: the tag bitmaps come from
 `cv2.aruco.generateImageMarker` (DICT_APRILTAG_36h11), each tag's plane is mapped by the
-homography of its four true corners (exact for the prototype's distortion-free cameras) with
-`cv2.warpPerspective` onto a 4×4 supersampled canvas (nearest sample at each sub-pixel centre),
-averaged to pixels with `cv2.resize(INTER_AREA)`, blurred with `cv2.GaussianBlur` (σ 0.6 px, on
+homography of its four true corners (exact for the prototype's distortion-free cameras) onto a
+4×4 supersampled canvas, averaged to pixels with `cv2.resize(INTER_AREA)`, blurred with `cv2.GaussianBlur` (σ 0.6 px, on
 the pixels), given Gaussian noise σ 2 grey levels and rounded: issue 15's clean camera, made
 another way. Each tag has two cells of white plate around its black border (drawn first for
 every tag, so a board's neighbouring plates never cover a border) on a 0.35 grey background;
 black 0.05, white 0.85, linear sensor.
+
+Sampling: by default each sub-pixel is read at a random point of its own square (stratified
+jitter), so that a pixel's value is an unbiased estimate of its area coverage. `--sampling grid`
+reads it at the sub-pixel's centre with `cv2.warpPerspective` (INTER_NEAREST), as a plain
+supersampler does: every straight edge is then drawn where the nearest quarter-pixel step puts it,
+up to 1/8 px from its truth, and an axis-aligned edge (the prototype's upright tags facing level
+cameras have two) keeps that error along its whole length — a renderer's error the image cannot
+show, kept as an option to measure what it does.
 
     python3 bench/opencv/opencv_render.py SOURCE_FOLDER OUT_FOLDER [--seed N]
     python3 bench/opencv/compare.py --folder OUT_FOLDER --accuracy-only --noise-threshold 0
@@ -64,7 +71,8 @@ def warp(source: np.ndarray, corners_src: np.ndarray, corners_uv, size, border: 
                                borderValue=border)
 
 
-def render(tags: list[dict], width: int, height: int, orientation: int, rng) -> np.ndarray:
+def render_grid(tags: list[dict], width: int, height: int, orientation: int) -> np.ndarray:
+    """The supersampled canvas, each sub-pixel sampled at its centre by `cv2.warpPerspective`."""
     size = (width * SUPERSAMPLING, height * SUPERSAMPLING)
     canvas = np.full((size[1], size[0]), BACKGROUND, np.float32)
     side = TAG_CELLS * CELL_PX
@@ -79,6 +87,56 @@ def render(tags: list[dict], width: int, height: int, orientation: int, rng) -> 
         inside = warp(np.ones_like(bitmap), square, t["corners"], size, 0.0) > 0.5
         value = warp(BLACK + (WHITE - BLACK) * bitmap, square, t["corners"], size, BACKGROUND)
         canvas[inside] = value[inside]
+    return canvas
+
+
+def render_jittered(tags: list[dict], width: int, height: int, orientation: int, rng) -> np.ndarray:
+    """The supersampled canvas, each sub-pixel sampled at a random point of its own square, mapped
+    into the bitmap by the tag's homography (`cv2.perspectiveTransform`) and read there (nearest)."""
+    n = SUPERSAMPLING
+    canvas = np.full((height * n, width * n), BACKGROUND, np.float32)
+    side = TAG_CELLS * CELL_PX
+    margin = PLATE_CELLS * CELL_PX
+    square = square_corners(side, 0.0)
+    # Homographies from image pixels to each tag's bitmap, and the canvas box the plates cover.
+    to_bitmap = [cv2.getPerspectiveTransform(np.float32(t["corners"]), square) for t in tags]
+    plate_uv = [
+        cv2.perspectiveTransform(square_corners(side + 2 * margin, -margin)[None], np.linalg.inv(h))[0]
+        for h in to_bitmap
+    ]
+    if not tags:
+        return canvas
+    lo = np.floor(np.min([p.min(axis=0) for p in plate_uv], axis=0)).astype(int) - 1
+    hi = np.ceil(np.max([p.max(axis=0) for p in plate_uv], axis=0)).astype(int) + 2
+    u0, v0 = np.maximum(lo, 0)
+    u1, v1 = min(hi[0], width), min(hi[1], height)
+    if u0 >= u1 or v0 >= v1:
+        return canvas
+    rows, cols = (v1 - v0) * n, (u1 - u0) * n
+    # Sub-pixel (i, j) of the box covers [u − ½ + j/n, u − ½ + (j + 1)/n] (pixel u = j // n).
+    x = (np.arange(cols)[None, :] + rng.random((rows, cols))) / n - 0.5 + u0
+    y = (np.arange(rows)[:, None] + rng.random((rows, cols))) / n - 0.5 + v0
+    points = np.stack([x, y], axis=-1).reshape(1, -1, 2)
+    box = canvas[v0 * n : v1 * n, u0 * n : u1 * n]
+    at = []
+    for h in to_bitmap:
+        b = cv2.perspectiveTransform(points, h)[0].reshape(rows, cols, 2)
+        at.append(np.floor(b + 0.5).astype(np.int64))  # the bitmap pixel whose square holds it
+    for a in at:
+        on_plate = np.all((a >= -margin) & (a < side + margin), axis=-1)
+        box[on_plate] = WHITE
+    for t, a in zip(tags, at):
+        bitmap = BLACK + (WHITE - BLACK) * tag_bitmap(t["id"], orientation).astype(np.float32) / 255.0
+        inside = np.all((a >= 0) & (a < side), axis=-1)
+        box[inside] = bitmap[a[..., 1][inside], a[..., 0][inside]]
+    return canvas
+
+
+def render(tags: list[dict], width: int, height: int, orientation: int, rng, sampling: str = "jittered") -> np.ndarray:
+    if sampling == "grid":
+        canvas = render_grid(tags, width, height, orientation)
+    else:
+        canvas = render_jittered(tags, width, height, orientation, rng)
     pixels = cv2.resize(canvas, (width, height), interpolation=cv2.INTER_AREA)
     pixels = cv2.GaussianBlur(pixels * 255.0, (0, 0), BLUR_SIGMA_PX)
     pixels += rng.normal(0.0, NOISE, pixels.shape)
@@ -105,7 +163,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("source", type=Path, help="a `digsight sim prototype` folder (scene.json, truth.jsonl)")
     ap.add_argument("out", type=Path, help="the folder to create")
-    ap.add_argument("--seed", type=int, default=1, help="seeds the sensor noise")
+    ap.add_argument("--seed", type=int, default=1, help="seeds the sensor noise and the jitter")
+    ap.add_argument("--sampling", choices=["jittered", "grid"], default="jittered",
+                    help="where each sub-pixel is read: a random point of its square, or its centre")
     ap.add_argument("--digsight", default=str(Path(__file__).resolve().parents[2] / "target/release/digsight"))
     args = ap.parse_args()
     if args.out.exists():
@@ -120,16 +180,18 @@ def main() -> None:
     for t in truth:
         for camera in scene["cameras"]:
             tags = t["corners"].get(camera["name"], [])
-            image = render(tags, camera["width"], camera["height"], orientation, rng)
+            image = render(tags, camera["width"], camera["height"], orientation, rng, args.sampling)
             cv2.imwrite(str(args.out / camera["name"] / f"{t['frame']:06}.png"), image)
     shutil.copy(args.source / "truth.jsonl", args.out / "truth.jsonl")
     scene["renderer"] = "opencv"
-    # The source's detector figures are not these images'.
-    unknown = {"rms_px": float("nan")}
+    # The source's detector figures are not these images' (null: not measured; NaN is not JSON).
+    unknown = {"rms_px": None}
     scene["corner_error_vs_truth"] = {"apriltag": unknown, "refined": unknown}
     scene["render_settings"] = {
-        "tool": f"OpenCV {cv2.__version__}: generateImageMarker, warpPerspective (nearest), resize (area), "
-        "GaussianBlur",
+        "tool": f"OpenCV {cv2.__version__}: generateImageMarker, "
+        + ("warpPerspective (nearest)" if args.sampling == "grid" else "perspectiveTransform (nearest)")
+        + ", resize (area), GaussianBlur",
+        "sampling": args.sampling,
         "supersampling": SUPERSAMPLING,
         "blur_sigma_px": BLUR_SIGMA_PX,
         "noise_grey_levels": NOISE,
