@@ -128,6 +128,54 @@ fn assert_estimates_cover_the_truth(
     errors
 }
 
+/// `--cycle`: the stick marker goes round prototype.md's dig cycle — out high, down into the
+/// trench, back along it, up — pitched and yawed as it goes, in the stick camera's full view in
+/// every frame, and the estimator covers the truth all the way round.
+#[test]
+fn the_dig_cycle_takes_the_stick_marker_round_the_trajectory_in_view() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    let args = [
+        "--layout",
+        "b",
+        "--frames",
+        "4",
+        "--renderer",
+        "clean",
+        "--cycle",
+    ];
+    render_prototype(&frames, &args);
+    let scene: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(frames.join("scene.json")).unwrap()).unwrap();
+    assert_eq!(scene["cycle"], true);
+    let truth = json_lines(&std::fs::read_to_string(frames.join("truth.jsonl")).unwrap());
+    // Frames at phases 0, ¼, ½, ¾: the legs' starts. (y, z, yaw°, pitch°).
+    let expected = [
+        (5.0, 2.0, 0.0, 0.0),
+        (12.0, 2.0, 10.0, 15.0),
+        (12.0, 0.3, 0.0, 30.0),
+        (7.0, 0.3, -10.0, 15.0),
+    ];
+    for (t, (y, z, yaw, pitch)) in truth.iter().zip(expected) {
+        let centre = |i: usize| t["centre"][i].as_f64().unwrap();
+        let angle = |k: &str| t[k].as_f64().unwrap().to_degrees();
+        assert!((centre(0) - 0.5).abs() < 1e-9, "{t}");
+        assert!(
+            (centre(1) - y).abs() < 1e-9 && (centre(2) - z).abs() < 1e-9,
+            "{t}"
+        );
+        assert!((angle("yaw_rad") - yaw).abs() < 1e-6, "{t}");
+        assert!((angle("pitch_rad") - pitch).abs() < 1e-6, "{t}");
+        let seen = t["corners"]["stick"].as_array().unwrap();
+        assert!(
+            seen.iter().any(|c| c["id"] == 10),
+            "frame {}: tag 10 out of view",
+            t["frame"]
+        );
+    }
+    let _ = assert_estimates_cover_the_truth(&prototype_b_config(), &frames, &truth);
+}
+
 /// The clean camera on the first renderer and the independent analytic renderer, layout A (one
 /// benchmark tag, the cab solved from it), the stick marker static: sharp frames whose refined
 /// corners are within a few hundredths of a pixel, and the estimator covers the truth.

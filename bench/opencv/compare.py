@@ -367,6 +367,8 @@ def main() -> None:
     )
     ap.add_argument("--static", action="store_true",
                     help="the stick marker at one pose in every frame (fresh sensor noise only)")
+    ap.add_argument("--cycle", action="store_true",
+                    help="the stick marker over prototype.md's dig cycle (`sim prototype --cycle`; --distance unused)")
     ap.add_argument("--accuracy-only", action="store_true", help="no timing: accuracy columns only")
     ap.add_argument("--folder", type=Path, help="frame folder (rendered there if it has no scene.json)")
     ap.add_argument("--repeat", type=int, default=3, help="compute-only timed passes (median per frame)")
@@ -390,8 +392,11 @@ def main() -> None:
 
     ensure_binary(args.digsight)
     digsight = str(args.digsight)
+    if args.static and args.cycle:
+        sys.exit("--static and --cycle: choose one")
     still = "-static" if args.static else ""
-    folder = args.folder or REPO / (f"target/bench-opencv/{args.renderer}-{args.layout}-{args.distance:g}m{still}-"
+    where = "cycle" if args.cycle else f"{args.distance:g}m"
+    folder = args.folder or REPO / (f"target/bench-opencv/{args.renderer}-{args.layout}-{where}{still}-"
                                     f"{args.frames}f-seed{args.seed}")
     commands = []
     if not (folder / "scene.json").exists():
@@ -400,6 +405,8 @@ def main() -> None:
                "--out", str(folder)]
         if args.static:
             cmd += ["--height-jitter", "0", "--yaw-jitter-deg", "0"]
+        if args.cycle:
+            cmd += ["--cycle"]
         print(run(cmd).stdout.strip(), file=sys.stderr)
     scene = json.loads((folder / "scene.json").read_text())
     site = ["--layout", scene["layout"]] if scene["layout"] else ["--config", scene["config"]]
@@ -410,7 +417,8 @@ def main() -> None:
                                 f"{scene['distance_m']:g}", "--frames", str(scene["frames"]), "--seed",
                                 str(scene["seed"]), "--renderer", "clean" if redrawn else scene.get("renderer", "outdoor"),
                                 "--height-jitter", f"{scene['height_jitter_m']:g}", "--yaw-jitter-deg",
-                                f"{scene['yaw_jitter_deg']:g}", "--out", str(made)]))
+                                f"{scene['yaw_jitter_deg']:g}", *(["--cycle"] if scene.get("cycle") else []),
+                                "--out", str(made)]))
     if redrawn:
         settings = scene["render_settings"]
         commands.append(shlex.join(["python3", "bench/opencv/opencv_render.py", str(made), str(folder),
@@ -523,8 +531,12 @@ def main() -> None:
     cam0 = scene["cameras"][0]
     out = []
     out.append(
-        (f"Layout {scene['layout'].upper()}" if scene["layout"] else f"Site {Path(config).name}") + f", stick marker centred at (0.5, {scene['distance_m']:g}, 1.0) m "
-        f"± {scene['height_jitter_m']:g} m height, ± {scene['yaw_jitter_deg']:g}° yaw, {len(frames)} frames × "
+        (f"Layout {scene['layout'].upper()}" if scene["layout"] else f"Site {Path(config).name}")
+        + (", stick marker over prototype.md's dig cycle (5–12 m out, 2.0–0.3 m high, yaw ±10°, pitch 0–30°), "
+           if scene.get("cycle") else
+           f", stick marker centred at (0.5, {scene['distance_m']:g}, 1.0) m "
+           f"± {scene['height_jitter_m']:g} m height, ± {scene['yaw_jitter_deg']:g}° yaw, ")
+        + f"{len(frames)} frames × "
         f"{len(cameras)} cameras {cam0['width']}×{cam0['height']} (f {cam0['fx']:g} px), {camera_text}."
     )
     out.append("")

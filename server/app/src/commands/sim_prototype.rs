@@ -6,7 +6,8 @@
 //! at its `planned` pose, its cameras where the site mounts them, the surveyed benchmark where
 //! the site puts it, and the stick marker centred at (0.5, d, 1.0) facing the camera that
 //! watches it — with a fresh, independent jitter per frame (height and yaw) and fresh sensor
-//! noise, so that an RMS over the folder is over independent frames. The folder is what
+//! noise, so that an RMS over the folder is over independent frames; or, with `--cycle`, along
+//! prototype.md's digging trajectory. The folder is what
 //! `digsight estimate` reads, plus `truth.jsonl` (per frame the stick marker's true pose and
 //! every tag's true image corners) and `scene.json` (intrinsics, the rig's extrinsics and the
 //! boards' geometry, for a pipeline that does not read the site file).
@@ -64,6 +65,12 @@ pub struct PrototypeArgs {
     /// The marker's yaw (about its vertical axis) varies uniformly by ± this much, degrees.
     #[arg(long, default_value_t = 5.0)]
     pub yaw_jitter_deg: f64,
+    /// The stick marker follows prototype.md's digging trajectory over the frames instead of
+    /// jittering about (0.5, d, 1.0): reached out at 2.0 m from 5 to 12 m, lowered to 0.3 m,
+    /// dragged back to 7 m, lifted back to 2.0 m at 5 m, its top pitched away from the camera up
+    /// to 30° and its yaw swinging ±10° ([`dig_cycle`]). `--distance` and the jitters are unused.
+    #[arg(long)]
+    pub cycle: bool,
     /// How the frames are made: `outdoor` (the supersampling renderer's outdoor camera: defocus
     /// σ 2 px, clutter, uneven light, noise 8, JPEG 75), `clean` (the same renderer, issue 15's
     /// clean camera: Gaussian blur 0.6 px applied to the pixels, noise σ 2, 4×4 supersampling,
@@ -183,11 +190,38 @@ struct TruthLine {
     t_world_marker: [[f64; 4]; 4],
     /// T_world_body of the stick body.
     t_world_body: [[f64; 4]; 4],
-    /// This frame's jitter from the nominal pose.
+    /// This frame's departure from the upright marker facing its camera at the nominal centre
+    /// ((0.5, d, 1.0), or the dig cycle's middle (0.5, 8.5, 1.15)): the height above it, the yaw
+    /// and the pitch ([`turned`]).
     height_offset_m: f64,
     yaw_rad: f64,
+    pitch_rad: f64,
     /// Per camera, every tag in full view and its true corners.
     corners: std::collections::BTreeMap<String, Vec<TruthCorners>>,
+}
+
+/// Waypoints of the dig cycle (distance along y, height of the marker's centre), m: reach out
+/// high, lower into the trench, drag back along its bottom, lift out — the trench's low end stays
+/// far enough out that the marker stays in the stick camera's view, which looks at the cycle's
+/// middle (prototype.md).
+const DIG_WAYPOINTS: [(f64, f64); 5] =
+    [(5.0, 2.0), (12.0, 2.0), (12.0, 0.3), (7.0, 0.3), (5.0, 2.0)];
+
+/// The stick marker at phase `s` ∈ [0, 1) of the dig cycle: (distance, height, yaw, pitch), m
+/// and radians. Equal time on each leg; the pitch (top away from the camera) peaks at 30° as
+/// the teeth reach the bottom, the yaw swings ±10° once per cycle.
+fn dig_cycle(s: f64) -> (f64, f64, f64, f64) {
+    let legs = (DIG_WAYPOINTS.len() - 1) as f64;
+    let at = (s.rem_euclid(1.0) * legs).min(legs - 1e-12);
+    let (leg, t) = (at.floor() as usize, at.fract());
+    let ((d0, h0), (d1, h1)) = (DIG_WAYPOINTS[leg], DIG_WAYPOINTS[leg + 1]);
+    let turn = 2.0 * std::f64::consts::PI * s;
+    (
+        d0 + (d1 - d0) * t,
+        h0 + (h1 - h0) * t,
+        10f64.to_radians() * turn.sin(),
+        30f64.to_radians() * (0.5 * turn).sin().powi(2),
+    )
 }
 
 /// Corner error of a detector against the renders' true corners.
@@ -286,7 +320,12 @@ pub fn prototype(args: &PrototypeArgs) -> anyhow::Result<()> {
         phase: Phase::Reach,
         commanded: None,
     };
-    let nominal = Point3::new(0.5, args.distance, 1.0);
+    // On the dig cycle the camera that watches the stick is the one looking at its middle.
+    let nominal = if args.cycle {
+        Point3::new(0.5, 8.5, 1.15)
+    } else {
+        Point3::new(0.5, args.distance, 1.0)
+    };
     let still = state(Isometry3::identity());
     let watcher = watching_camera(&scene, &still, &nominal)
         .ok_or_else(|| anyhow!("{file}: no camera looks towards {nominal}"))?;
@@ -304,15 +343,20 @@ pub fn prototype(args: &PrototypeArgs) -> anyhow::Result<()> {
     let mut truth = Vec::new();
     let bar = super::calibrate::progress_bar(args.frames as usize, "rendering");
     for n in 0..args.frames {
-        let height_offset = rng.uniform(-args.height_jitter, args.height_jitter);
-        let yaw = rng
-            .uniform(-args.yaw_jitter_deg, args.yaw_jitter_deg)
-            .to_radians();
-        let centre = nominal + Vector3::new(0.0, 0.0, height_offset);
+        let (centre, yaw, pitch) = if args.cycle {
+            let (d, height, yaw, pitch) = dig_cycle(n as f64 / args.frames as f64);
+            (Point3::new(nominal.x, d, height), yaw, pitch)
+        } else {
+            let height_offset = rng.uniform(-args.height_jitter, args.height_jitter);
+            let yaw = rng
+                .uniform(-args.yaw_jitter_deg, args.yaw_jitter_deg)
+                .to_radians();
+            (nominal + Vector3::new(0.0, 0.0, height_offset), yaw, 0.0)
+        };
         let t_world_marker = turned(
             &facing(centre, eye).ok_or_else(|| anyhow!("the stick camera is above the marker"))?,
             yaw,
-            0.0,
+            pitch,
         );
         let t_world_dipper = t_world_marker * t_dipper_marker.inverse();
         let frame_state = state(t_world_dipper);
@@ -361,8 +405,9 @@ pub fn prototype(args: &PrototypeArgs) -> anyhow::Result<()> {
             centre: [centre.x, centre.y, centre.z],
             t_world_marker: matrix(&t_world_marker),
             t_world_body: matrix(&t_world_dipper),
-            height_offset_m: height_offset,
+            height_offset_m: centre.z - nominal.z,
             yaw_rad: yaw,
+            pitch_rad: pitch,
             corners,
         };
         writeln!(truth, "{}", serde_json::to_string(&line)?)?;
@@ -388,15 +433,20 @@ pub fn prototype(args: &PrototypeArgs) -> anyhow::Result<()> {
         let path = args.out.join(name);
         std::fs::write(&path, bytes).with_context(|| format!("cannot write {}", path.display()))?;
     }
+    let stick = if args.cycle {
+        "stick marker over the dig cycle".to_string()
+    } else {
+        format!(
+            "stick marker at (0.5, {}, 1.0) ± {} m height, ± {}° yaw",
+            args.distance, args.height_jitter, args.yaw_jitter_deg
+        )
+    };
     println!(
-        "{}: {} frames of {} cameras, stick marker at (0.5, {}, 1.0) ± {} m height, ± {}° yaw; \
-         corner error vs truth (RMS per coordinate): AprilTag {:.3} px, refined {:.3} px",
+        "{}: {} frames of {} cameras, {stick}; corner error vs truth (RMS per coordinate): \
+         AprilTag {:.3} px, refined {:.3} px",
         args.out.display(),
         args.frames,
         scene.cameras.len(),
-        args.distance,
-        args.height_jitter,
-        args.yaw_jitter_deg,
         raw_error.rms_px,
         refined_error.rms_px,
     );
@@ -524,6 +574,8 @@ fn scene_description(
         // The sample layout rendered (null when `--config` named another site).
         "layout": args.config.is_none().then_some(&args.layout),
         "distance_m": args.distance,
+        // The stick marker over the dig cycle (`distance_m` and the jitters then unused).
+        "cycle": args.cycle,
         "frames": args.frames,
         "seed": args.seed,
         "height_jitter_m": args.height_jitter,
