@@ -13,6 +13,7 @@ mod pipeline;
 mod potentiometer;
 mod recorder;
 mod server;
+mod shared_fix;
 mod sim;
 mod site;
 mod site_calibration;

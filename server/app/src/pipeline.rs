@@ -21,6 +21,7 @@ use crate::recorder::Recorder;
 use crate::recorder::records::FrameRecord;
 use crate::recorder::session::IMAGES_DIR;
 use crate::recorder::writer::JsonlReader;
+use crate::shared_fix::SharedFix;
 use crate::sim::SimSource;
 use crate::site::SiteConfig;
 use crate::visualiser::{TagOutline, VisualFrame, Visualiser};
@@ -168,7 +169,8 @@ pub enum Command {
 /// What the pipeline shares with the server.
 #[derive(Clone)]
 pub struct Published {
-    pub fix: watch::Receiver<Option<Arc<Fix>>>,
+    /// The newest Fix, serialised once for every stream client.
+    pub fix: watch::Receiver<Option<Arc<SharedFix>>>,
     pub status: Arc<Mutex<PipelineStatus>>,
     pub commands: std::sync::mpsc::Sender<Command>,
 }
@@ -341,7 +343,7 @@ struct EstimateStage {
     recorder: Option<Recorder>,
     visualiser: Option<Visualiser>,
     status: Arc<Mutex<PipelineStatus>>,
-    fix: watch::Sender<Option<Arc<Fix>>>,
+    fix: watch::Sender<Option<Arc<SharedFix>>>,
     rate: Rate,
 }
 
@@ -374,7 +376,9 @@ impl EstimateStage {
                 s.recorder_error = recording_error;
                 if let Some(fix) = fix {
                     s.last_fix_time = Some(fix.time);
-                    let _ = self.fix.send(Some(fix));
+                    let _ = self
+                        .fix
+                        .send(Some(Arc::new(SharedFix::new((*fix).clone()))));
                 }
             }
             Err(e) => s.state = format!("failed: frame {}: {e:#}", c.frame),

@@ -35,6 +35,7 @@ use tokio::sync::OwnedSemaphorePermit;
 use super::AppState;
 use super::access::Caller;
 use crate::pipeline::now_s;
+use crate::shared_fix::SharedFix;
 
 /// How often staleness is checked.
 const TICK: Duration = Duration::from_millis(50);
@@ -191,7 +192,7 @@ async fn run(
             _ = tick.tick() => {
                 let latest = fixes.borrow().clone();
                 match client.holding() {
-                    Ok(()) => client.stale_notice(latest.as_deref()).await,
+                    Ok(()) => client.stale_notice(latest.as_deref().map(|s| &s.fix)).await,
                     Err(()) => Err(()),
                 }
             }
@@ -273,7 +274,8 @@ impl Client<'_> {
 
     /// Sends the newest Fix if it is due, not stale, and the client's window has room; a
     /// client that reads slowly with flow control so skips Fixes instead of falling behind.
-    async fn offer(&mut self, fix: &Fix) -> Sent {
+    async fn offer(&mut self, shared: &SharedFix) -> Sent {
+        let fix = &shared.fix;
         let due = match (self.min_interval, self.last_fix_sent) {
             (Some(min), Some(last)) => last.elapsed() >= min,
             _ => true,
@@ -288,10 +290,17 @@ impl Client<'_> {
             return Ok(());
         }
         self.held = false;
-        let mut fix = fix.clone();
         self.sequence += 1;
-        fix.stamp(now, self.sequence, self.max_age);
-        send(&mut self.socket, &json(&fix), self.counts).await?;
+        // Not stale (checked above), so stamping sets only these two fields: the text made once
+        // for every client, with this client's two numbers in it.
+        let text = shared
+            .json(now - fix.time, self.sequence)
+            .unwrap_or_else(|| {
+                let mut fix = fix.clone();
+                fix.stamp(now, self.sequence, self.max_age);
+                json(&fix)
+            });
+        send(&mut self.socket, &text, self.counts).await?;
         self.last_fix_sent = Some(Instant::now());
         self.last_stale_sent = None;
         Ok(())
@@ -325,7 +334,7 @@ impl Client<'_> {
         Ok(())
     }
 
-    async fn heard(&mut self, text: &str, latest: Option<std::sync::Arc<Fix>>) -> Sent {
+    async fn heard(&mut self, text: &str, latest: Option<std::sync::Arc<SharedFix>>) -> Sent {
         match ClientMessage::parse(text) {
             Some(ClientMessage::Ping(t)) => {
                 let pong = serde_json::json!({ "pong": t, "server_time": now_s() });
