@@ -9,7 +9,7 @@ use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{
     CameraModel, Detection, Detector, DetectorSettings, MarkerBoard, RefineSettings, TagFamily,
-    refine_detections,
+    WhiteBlackDiff, refine_detections,
 };
 use image::GrayImage;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
@@ -89,8 +89,9 @@ fn full_frame(c: &mut Criterion) {
     let model = *p.net.camera(p.cameras[0]).unwrap();
     let settings = SolveSettings::default();
     for (name, diff) in [
-        ("min_white_black_diff 5", 5),
-        ("min_white_black_diff 40", 40),
+        ("min_white_black_diff 5", WhiteBlackDiff::Fixed(5)),
+        ("min_white_black_diff 40", WhiteBlackDiff::Fixed(40)),
+        ("min_white_black_diff auto", WhiteBlackDiff::Auto),
     ] {
         let mut detectors = [0, 1].map(|_| {
             Detector::new(DetectorSettings {

@@ -105,7 +105,7 @@ impl Truth {
         };
         let camera = true_camera();
         let mut detector = Detector::new(DetectorSettings {
-            min_white_black_diff: 40,
+            min_white_black_diff: digsight_vision::WhiteBlackDiff::Fixed(40),
             ..Default::default()
         })
         .unwrap();

@@ -159,7 +159,7 @@ impl Truth {
 fn detector() -> Detector {
     Detector::new(DetectorSettings {
         // As the network's rendered Monte Carlo: above the outdoor renders' flat-area noise.
-        min_white_black_diff: 40,
+        min_white_black_diff: digsight_vision::WhiteBlackDiff::Fixed(40),
         ..Default::default()
     })
     .unwrap()

@@ -193,7 +193,7 @@ impl Reference {
 fn detector() -> Detector {
     Detector::new(DetectorSettings {
         // Above the outdoor renders' flat-area noise range: same corners, a third of the time.
-        min_white_black_diff: 40,
+        min_white_black_diff: digsight_vision::WhiteBlackDiff::Fixed(40),
         ..Default::default()
     })
     .unwrap()

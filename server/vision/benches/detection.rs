@@ -7,7 +7,8 @@ use digsight_vision::render::analytic::{self, AnalyticSettings, Psf};
 use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{
-    CameraModel, Detector, DetectorSettings, MarkerBoard, RefineSettings, TagFamily, refine_corners,
+    CameraModel, Detector, DetectorSettings, MarkerBoard, RefineSettings, TagFamily,
+    WhiteBlackDiff, refine_corners,
 };
 use nalgebra::{Isometry3, Point3};
 use std::hint::black_box;
@@ -36,7 +37,12 @@ fn detection(c: &mut Criterion) {
         let image = render(&camera, &pose, &scene, settings).unwrap().image;
         // min_white_black_diff 40 keeps the outdoor frame's flat-area noise (σ 8 grey levels,
         // a 12×12 neighbourhood's range ≈ 5σ) out of the segmentation.
-        for (decimate, diff) in [(1.0, 5), (2.0, 5), (2.0, 40)] {
+        for (decimate, diff) in [
+            (1.0, WhiteBlackDiff::Fixed(5)),
+            (2.0, WhiteBlackDiff::Fixed(5)),
+            (2.0, WhiteBlackDiff::Fixed(40)),
+            (2.0, WhiteBlackDiff::Auto),
+        ] {
             let mut detector = Detector::new(DetectorSettings {
                 quad_decimate: decimate,
                 min_white_black_diff: diff,
@@ -45,7 +51,7 @@ fn detection(c: &mut Criterion) {
             })
             .unwrap();
             assert_eq!(detector.detect(&image).unwrap().len(), 1, "{name}");
-            let id = format!("{name}/decimate{decimate}/min_white_black_diff{diff}");
+            let id = format!("{name}/decimate{decimate}/min_white_black_diff {diff:?}");
             group.bench_function(id, |b| {
                 b.iter(|| detector.detect(black_box(&image)).unwrap())
             });

@@ -9,6 +9,7 @@ use nalgebra::{Point2, SMatrix};
 use serde::{Deserialize, Serialize};
 
 use crate::family::{FamilyHandle, TagFamily};
+use crate::noise::{flat_tile_range, white_black_diff_for};
 
 /// Our pixel coordinate = AprilTag's − this.
 pub const APRILTAG_PIXEL_OFFSET: f64 = 0.5;
@@ -34,9 +35,69 @@ pub struct DetectorSettings {
     /// Bit errors corrected when decoding (0..=MAX_CORRECTABLE_BITS).
     pub max_hamming: u8,
     /// Image tiles whose grey range is below this are left out of quad detection. Sensor noise in
-    /// flat areas otherwise floods the segmentation with specks: with noise of σ grey levels the
-    /// range of a 4×4 tile is about 3.5σ, so a value above that keeps flat noise out.
-    pub min_white_black_diff: u8,
+    /// flat areas otherwise floods the segmentation with specks (the range of a tile and its
+    /// neighbours is about 5σ of flat noise). `"auto"` (the default) measures that range on the
+    /// flattest tenth of each image's tiles and sets 1.6× it (≈ 7σ of flat noise), within 5–60
+    /// ([`crate::noise`]); a number fixes it.
+    pub min_white_black_diff: WhiteBlackDiff,
+}
+
+/// [`DetectorSettings::min_white_black_diff`]: from each image's noise, or fixed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WhiteBlackDiff {
+    #[default]
+    Auto,
+    Fixed(u8),
+}
+
+impl WhiteBlackDiff {
+    /// The threshold for `image`, detected at decimation `decimate`.
+    pub fn for_image(self, image: &GrayImage, decimate: f32) -> u8 {
+        match self {
+            WhiteBlackDiff::Fixed(t) => t,
+            WhiteBlackDiff::Auto => white_black_diff_for(flat_tile_range(image, decimate)),
+        }
+    }
+}
+
+impl Serialize for WhiteBlackDiff {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            WhiteBlackDiff::Auto => s.serialize_str("auto"),
+            WhiteBlackDiff::Fixed(t) => s.serialize_u8(*t),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for WhiteBlackDiff {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = WhiteBlackDiff;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(
+                    "a grey-level difference 0 to 255, or \"auto\" (from each image's noise)",
+                )
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Self::Value, E> {
+                u8::try_from(v)
+                    .map(WhiteBlackDiff::Fixed)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(v), &self))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Self::Value, E> {
+                u64::try_from(v)
+                    .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(v), &self))
+                    .and_then(|v| self.visit_u64(v))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Self::Value, E> {
+                match v {
+                    "auto" => Ok(WhiteBlackDiff::Auto),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 impl Default for DetectorSettings {
@@ -49,7 +110,7 @@ impl Default for DetectorSettings {
             refine_edges: true,
             decode_sharpening: 0.25,
             max_hamming: 2,
-            min_white_black_diff: 5,
+            min_white_black_diff: WhiteBlackDiff::Auto,
         }
     }
 }
@@ -189,7 +250,15 @@ impl Detector {
         td.nthreads = s.nthreads as i32;
         td.refine_edges = s.refine_edges;
         td.decode_sharpening = s.decode_sharpening;
-        td.qtp.min_white_black_diff = s.min_white_black_diff as i32;
+        if let WhiteBlackDiff::Fixed(t) = s.min_white_black_diff {
+            td.qtp.min_white_black_diff = t as i32;
+        }
+    }
+
+    /// The flat-area threshold the last [`Detector::detect`] used (grey levels).
+    pub fn last_white_black_diff(&self) -> u8 {
+        // SAFETY: td is a valid detector owned by self.
+        unsafe { (*self.td).qtp.min_white_black_diff as u8 }
     }
 
     pub fn settings(&self) -> &DetectorSettings {
@@ -201,6 +270,14 @@ impl Detector {
         let (width, height) = image.dimensions();
         if width > i32::MAX as u32 / 2 || height > i32::MAX as u32 / 2 {
             return Err(DetectorError::ImageTooLarge { width, height });
+        }
+        if self.settings.min_white_black_diff == WhiteBlackDiff::Auto {
+            let t = self
+                .settings
+                .min_white_black_diff
+                .for_image(image, self.settings.quad_decimate);
+            // SAFETY: td is a valid detector owned by self; the field is read per detection.
+            unsafe { (*self.td).qtp.min_white_black_diff = t as i32 };
         }
         // The C library only reads the input image, so it can look at our buffer directly.
         let mut im = sys::image_u8_t {

@@ -6,12 +6,13 @@ pub mod detection;
 pub mod family;
 pub mod image_io;
 pub mod marker;
+pub mod noise;
 pub(crate) mod pixel_footprint;
 pub mod refine;
 pub mod render;
 
 pub use camera::{CameraError, CameraModel, Distortion, Intrinsics, Projection};
-pub use detection::{Detection, Detector, DetectorError, DetectorSettings};
+pub use detection::{Detection, Detector, DetectorError, DetectorSettings, WhiteBlackDiff};
 pub use family::{TagBitmap, TagFamily};
 pub use marker::{BoardTag, MarkerBoard, MarkerError};
 pub use refine::{

@@ -7,7 +7,7 @@ mod common;
 use common::*;
 use digsight_vision::render::placement::{facing, look_at, turned};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
-use digsight_vision::{CameraModel, Detector, DetectorSettings};
+use digsight_vision::{CameraModel, Detector, DetectorSettings, WhiteBlackDiff};
 use nalgebra::Point3;
 
 #[test]
@@ -142,4 +142,51 @@ fn detectable_at_least_as_far_as_the_papers_table_1() {
             }
         }
     }
+}
+
+/// The flat-area threshold set from each image (`min_white_black_diff = "auto"`, the default)
+/// loses no tag the lowest fixed one finds: low-contrast tags (reflectance 0.25 on 0.40, about 40
+/// grey levels, in the outdoor camera's noise 8 and JPEG 75), near to as far as the lowest
+/// threshold still finds them, face-on and turned, in 3 seeds each.
+#[test]
+fn the_threshold_from_the_image_keeps_every_low_contrast_far_tag_the_lowest_one_finds() {
+    let camera = CameraModel::pinhole(1280, 960, 1731.0, 1731.0, 639.5, 479.5);
+    let dull = RenderSettings {
+        black_reflectance: 0.25,
+        white_reflectance: 0.40,
+        defocus_sigma_px: 0.8,
+        ..RenderSettings::outdoor(0)
+    };
+    let detector = |diff| {
+        Detector::new(DetectorSettings {
+            min_white_black_diff: diff,
+            ..Default::default()
+        })
+        .unwrap()
+    };
+    let (mut auto, mut lowest) = (
+        detector(WhiteBlackDiff::Auto),
+        detector(WhiteBlackDiff::Fixed(5)),
+    );
+    let mut found_by_lowest = 0;
+    for distance in [6.0, 9.0, 12.0, 15.0] {
+        for angle_deg in [0.0f64, 45.0] {
+            let angle = angle_deg.to_radians();
+            let low = found_every_time(&camera, &mut lowest, &dull, distance, angle, 3);
+            let ours = found_every_time(&camera, &mut auto, &dull, distance, angle, 3);
+            println!(
+                "{distance} m {angle_deg}°: fixed 5 {low}, auto {ours} (threshold {})",
+                auto.last_white_black_diff()
+            );
+            assert!(
+                ours || !low,
+                "{distance} m {angle_deg}°: lost with the threshold from the image"
+            );
+            found_by_lowest += low as usize;
+        }
+    }
+    assert!(
+        found_by_lowest >= 4,
+        "the case is too hard to say anything: {found_by_lowest}"
+    );
 }
