@@ -211,6 +211,20 @@ fn site_configuration_errors_name_the_file_and_the_field() {
     );
     let msg = config_error(|s| s.replace("gap = 0.10", "gap = 0.10\ncolour = \"red\""));
     assert!(msg.contains("colour"), "{msg}");
+    for (value, expected) in [("\"high\"", "\"high\""), ("300", "300")] {
+        let msg = config_error(|s| {
+            s.replace(
+                "min_white_black_diff = \"auto\"",
+                &format!("min_white_black_diff = {value}"),
+            )
+        });
+        assert!(
+            msg.contains("min_white_black_diff")
+                && msg.contains(expected)
+                && msg.contains("0 to 255, or \"auto\""),
+            "{msg}"
+        );
+    }
 }
 
 /// config/prototype-a.toml with a bucket on the dipper (config/sim-stick.json's teeth and

@@ -383,8 +383,8 @@ def main() -> None:
         "--noise-threshold",
         type=int,
         default=40,
-        help="also run digsight with [detector] min_white_black_diff = N, as the site file's comment "
-        "advises (≈ 5σ of the camera's flat-area noise: the renders' read noise is 8 grey levels); 0: skip",
+        help="also run digsight with [detector] min_white_black_diff fixed at N instead of the site's "
+        "(\"auto\" in the shipped sites: from each image); 0: skip",
     )
     ap.add_argument("--digsight", type=Path, default=REPO / "target/release/digsight")
     ap.add_argument("--json", type=Path, help="also write every figure here")
@@ -440,9 +440,10 @@ def main() -> None:
     configs = {"digsight": config}
     if args.noise_threshold:
         text = Path(config).read_text()
-        tuned, n = re.subn(r"(?m)^min_white_black_diff\s*=\s*\d+", f"min_white_black_diff = {args.noise_threshold}", text)
+        tuned, n = re.subn(r'(?m)^min_white_black_diff\s*=\s*(\d+|"auto")',
+                           f"min_white_black_diff = {args.noise_threshold}", text)
         if n != 1:
-            sys.exit(f"{config}: expected one `min_white_black_diff = N` line to vary")
+            sys.exit(f'{config}: expected one `min_white_black_diff = N` (or "auto") line to vary')
         variant = folder / f"{Path(config).stem}-min-white-black-diff-{args.noise_threshold}.toml"
         variant.write_text(tuned)
         configs[f"digsight, min_white_black_diff {args.noise_threshold}"] = str(variant)
