@@ -6,6 +6,7 @@ use digsight_guidance::fix::{Fix, Reason, ReasonCode, ToothName};
 use digsight_network::{Frame, Loss, NodeId, Solution, SolveSettings, solve};
 use digsight_vision::{CameraModel, Detection, Detector, RefineSettings, refine_detections};
 use image::GrayImage;
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::guidance_pipeline::{Guidance, cut_off_reason};
@@ -120,8 +121,9 @@ impl Estimator {
         Ok(())
     }
 
-    /// Detects and refines every camera's tags, each camera on its own thread (their detectors
-    /// are independent); `None` for a camera without an image.
+    /// Detects and refines every camera's tags, the cameras in parallel on rayon's pool (their
+    /// detectors are independent; the pool's threads live as long as the process, so a frame
+    /// spawns none); `None` for a camera without an image.
     pub(crate) fn detect_all(
         &mut self,
         images: &[Option<GrayImage>],
@@ -132,26 +134,19 @@ impl Estimator {
             .enabled
             .then_some(&self.site.refine.settings);
         let net = &self.layout.network;
-        std::thread::scope(|s| {
-            let jobs: Vec<_> = self
-                .detectors
-                .iter_mut()
-                .zip(&self.layout.cameras)
-                .zip(images)
-                .map(|((detector, (name, node)), image)| {
-                    let model = net.camera(*node).copied();
-                    s.spawn(move || -> anyhow::Result<_> {
-                        let Some(image) = image else { return Ok(None) };
-                        let model = model
-                            .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
-                        Ok(Some(detect_camera(detector, &model, name, image, refine)?))
-                    })
-                })
-                .collect();
-            jobs.into_iter()
-                .map(|j| j.join().expect("detection does not panic"))
-                .collect()
-        })
+        self.detectors
+            .par_iter_mut()
+            .zip(self.layout.cameras.par_iter())
+            .zip(images.par_iter())
+            .map(|((detector, (name, node)), image)| -> anyhow::Result<_> {
+                let Some(image) = image else { return Ok(None) };
+                let model = net
+                    .camera(*node)
+                    .copied()
+                    .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
+                Ok(Some(detect_camera(detector, &model, name, image, refine)?))
+            })
+            .collect()
     }
 
     /// Detects and refines every camera's tags and gathers them into the network's frame; also
