@@ -75,10 +75,15 @@ fn renders_the_prototype_at_10_m_and_the_estimator_finds_the_truth_within_3_sigm
     );
 }
 
-/// `digsight sim prototype` with the stick marker at 10 m and `args` into `frames`, which it
-/// must fill.
+/// `digsight sim prototype` with `args` into `frames`, which it must fill (the stick marker at
+/// 10 m unless `args` say `--cycle`).
 fn render_prototype(frames: &std::path::Path, args: &[&str]) {
-    let out_args = ["--distance", "10", "--out", frames.to_str().unwrap()];
+    let distance: &[&str] = if args.contains(&"--cycle") {
+        &[]
+    } else {
+        &["--distance", "10"]
+    };
+    let out_args = [distance, &["--out", frames.to_str().unwrap()]].concat();
     let all = [&["sim", "prototype"][..], args, &out_args[..]].concat();
     let out = digsight(&all);
     assert!(out.status.success(), "{args:?}: {}", stderr(&out));
@@ -240,6 +245,25 @@ fn refuses_a_bad_layout_a_full_folder_and_nonsense_distances() {
     ]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains("--distance"), "{}", stderr(&out));
+    // The dig cycle sets the distance and the pose itself: a distance or jitter beside it is a
+    // mistake, not something to ignore.
+    for (flag, value) in [("--distance", "10"), ("--height-jitter", "0")] {
+        let out = digsight(&[
+            "sim",
+            "prototype",
+            "--cycle",
+            flag,
+            value,
+            "--frames",
+            "1",
+            "--out",
+            path,
+        ]);
+        assert!(!out.status.success());
+        let e = stderr(&out);
+        assert!(e.contains("--cycle") && e.contains(flag), "{e}");
+    }
+    assert!(!out_dir.exists(), "a refused render writes nothing");
     std::fs::create_dir_all(&out_dir).unwrap();
     std::fs::write(out_dir.join("keep.txt"), "mine").unwrap();
     let out = digsight(&["sim", "prototype", "--frames", "1", "--out", path]);

@@ -400,25 +400,24 @@ def main() -> None:
                                     f"{args.frames}f-seed{args.seed}")
     commands = []
     if not (folder / "scene.json").exists():
-        cmd = [digsight, "sim", "prototype", "--layout", args.layout, "--distance", f"{args.distance:g}",
+        cmd = [digsight, "sim", "prototype", "--layout", args.layout,
+               *(["--cycle"] if args.cycle else ["--distance", f"{args.distance:g}"]),
                "--frames", str(args.frames), "--seed", str(args.seed), "--renderer", args.renderer,
                "--out", str(folder)]
         if args.static:
             cmd += ["--height-jitter", "0", "--yaw-jitter-deg", "0"]
-        if args.cycle:
-            cmd += ["--cycle"]
         print(run(cmd).stdout.strip(), file=sys.stderr)
     scene = json.loads((folder / "scene.json").read_text())
     site = ["--layout", scene["layout"]] if scene["layout"] else ["--config", scene["config"]]
     redrawn = scene.get("renderer") == "opencv"
     # A redrawn folder's frames come from its source folder's `sim prototype`, then opencv_render.
     made = Path(scene["render_settings"]["source"]) if redrawn else folder
-    commands.append(shlex.join([digsight, "sim", "prototype", *site, "--distance",
-                                f"{scene['distance_m']:g}", "--frames", str(scene["frames"]), "--seed",
-                                str(scene["seed"]), "--renderer", "clean" if redrawn else scene.get("renderer", "outdoor"),
-                                "--height-jitter", f"{scene['height_jitter_m']:g}", "--yaw-jitter-deg",
-                                f"{scene['yaw_jitter_deg']:g}", *(["--cycle"] if scene.get("cycle") else []),
-                                "--out", str(made)]))
+    pose = (["--cycle"] if scene.get("cycle") else
+            ["--distance", f"{scene['distance_m']:g}", "--height-jitter", f"{scene['height_jitter_m']:g}",
+             "--yaw-jitter-deg", f"{scene['yaw_jitter_deg']:g}"])
+    commands.append(shlex.join([digsight, "sim", "prototype", *site, *pose, "--frames", str(scene["frames"]),
+                                "--seed", str(scene["seed"]), "--renderer",
+                                "clean" if redrawn else scene.get("renderer", "outdoor"), "--out", str(made)]))
     if redrawn:
         settings = scene["render_settings"]
         commands.append(shlex.join(["python3", "bench/opencv/opencv_render.py", str(made), str(folder),
@@ -525,9 +524,9 @@ def main() -> None:
         "analytic": "the analytic renderer (exact area coverage ⊗ Gaussian PSF σ 0.6 px, noise σ 2 grey levels; "
         "fresh noise per image)",
         "opencv": "OpenCV's own tag drawing (`bench/opencv/opencv_render.py`: "
-        f"{scene['render_settings']['tool'] if redrawn else ''}; 4×4 supersampling, "
+        f"{scene['render_settings']['tool'] if redrawn else ''}; 4×4 supersampling with "
         f"{scene['render_settings'].get('sampling', 'grid') if redrawn else ''} sub-pixel samples, "
-        "GaussianBlur σ 0.6 px on the pixels, noise σ 2 grey levels)",
+        "blur σ 0.6 px on the pixels, noise σ 2 grey levels)",
     }[scene.get("renderer", "outdoor")]
     cam0 = scene["cameras"][0]
     out = []

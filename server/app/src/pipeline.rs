@@ -376,9 +376,7 @@ impl EstimateStage {
                 s.recorder_error = recording_error;
                 if let Some(fix) = fix {
                     s.last_fix_time = Some(fix.time);
-                    let _ = self
-                        .fix
-                        .send(Some(Arc::new(SharedFix::new((*fix).clone()))));
+                    let _ = self.fix.send(Some(Arc::new(SharedFix::new(fix))));
                 }
             }
             Err(e) => s.state = format!("failed: frame {}: {e:#}", c.frame),

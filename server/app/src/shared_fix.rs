@@ -3,6 +3,8 @@
 //! client to the next, so the JSON is kept as the text around those two values, and a client's
 //! message is that text with its own two numbers put in.
 
+use std::sync::Arc;
+
 use digsight_guidance::fix::Fix;
 
 /// Stand-ins written in place of the per-client values, then searched for in the text: a
@@ -11,10 +13,11 @@ use digsight_guidance::fix::Fix;
 const AGE_STANDIN: f64 = 1.234_567_890_123_456_7e-300;
 const SEQUENCE_STANDIN: u64 = 18_446_744_073_709_551_557;
 
-/// The published Fix and its JSON, split where the per-client values go.
+/// The published Fix (the same one the visualiser logs) and its JSON, split where the
+/// per-client values go.
 #[derive(Debug)]
 pub struct SharedFix {
-    pub fix: Fix,
+    pub fix: Arc<Fix>,
     text: Option<Template>,
 }
 
@@ -27,17 +30,17 @@ struct Template {
 }
 
 impl SharedFix {
-    pub fn new(fix: Fix) -> Self {
+    pub fn new(fix: Arc<Fix>) -> Self {
         let text = Template::of(&fix);
         SharedFix { fix, text }
     }
 
-    /// The Fix's JSON with this client's `age_s` and `sequence`: exactly what serialising the
-    /// Fix with those two fields set gives. `None` if the template could not be made (then the
-    /// caller serialises a stamped copy itself).
-    pub fn json(&self, age_s: f64, sequence: u64) -> Option<String> {
+    /// The Fix's JSON as sent at `now` to a client as its message `sequence`: exactly what
+    /// [`Fix::stamp`] and serialising give for a Fix that is not stale. `None` if the template
+    /// could not be made (then the caller stamps and serialises a copy itself).
+    pub fn json(&self, now: f64, sequence: u64) -> Option<String> {
         let t = self.text.as_ref()?;
-        let age = serde_json::to_string(&age_s).ok()?;
+        let age = serde_json::to_string(&(now - self.fix.time)).ok()?;
         let sequence = sequence.to_string();
         let (first, second) = if t.age_first {
             (age, sequence)
@@ -59,17 +62,12 @@ impl Template {
         marked.age_s = AGE_STANDIN;
         marked.sequence = SEQUENCE_STANDIN;
         let text = serde_json::to_string(&marked).ok()?;
-        let age_key = format!("\"age_s\":{}", serde_json::to_string(&AGE_STANDIN).ok()?);
-        let sequence_key = format!("\"sequence\":{SEQUENCE_STANDIN}");
-        let age_at = unique(&text, &age_key)?;
-        let sequence_at = unique(&text, &sequence_key)?;
-        // Byte offsets of each value (after its key and colon) and their ends.
-        let value = |at: usize, key: &str, name: &str| {
-            let start = at + name.len() + 3;
-            (start, at + key.len())
-        };
-        let age = value(age_at, &age_key, "age_s");
-        let sequence = value(sequence_at, &sequence_key, "sequence");
+        let age = Self::value_at(
+            &text,
+            "\"age_s\":",
+            &serde_json::to_string(&AGE_STANDIN).ok()?,
+        )?;
+        let sequence = Self::value_at(&text, "\"sequence\":", &SEQUENCE_STANDIN.to_string())?;
         let age_first = age.0 < sequence.0;
         let (first, second) = if age_first {
             (age, sequence)
@@ -85,6 +83,13 @@ impl Template {
             age_first,
         })
     }
+
+    /// The byte range of `value` in `text` where it follows `key`, if `key` + `value` occurs
+    /// exactly once.
+    fn value_at(text: &str, key: &str, value: &str) -> Option<(usize, usize)> {
+        let at = unique(text, &format!("{key}{value}"))? + key.len();
+        Some((at, at + value.len()))
+    }
 }
 
 /// Where `needle` occurs in `text`, if it occurs exactly once.
@@ -98,16 +103,16 @@ mod tests {
     use super::*;
     use digsight_guidance::fix::{Reason, ReasonCode};
 
-    fn stamped(fix: &Fix, age_s: f64, sequence: u64) -> String {
+    /// What the stream sent before: a stamped copy, serialised.
+    fn stamped(fix: &Fix, now: f64, sequence: u64) -> String {
         let mut f = fix.clone();
-        f.age_s = age_s;
-        f.sequence = sequence;
+        f.stamp(now, sequence, f64::INFINITY);
         serde_json::to_string(&f).unwrap()
     }
 
     #[test]
     fn each_client_gets_what_serialising_its_own_stamped_copy_gives() {
-        let mut no_fix = Fix::no_fix(
+        let mut fix = Fix::no_fix(
             1_766_000_000.25,
             42,
             vec![Reason::new(
@@ -115,25 +120,16 @@ mod tests {
                 "\"age_s\":1 and \"sequence\":2 in a reason's text",
             )],
         );
-        no_fix.bucket_angle_rad = Some(0.25);
-        no_fix.cross_slope = Some(-0.0125);
-        no_fix.rms_reprojection_px = Some(0.031);
-        let shared = SharedFix::new(no_fix.clone());
-        for (age, sequence) in [(0.0, 1), (0.0123, 7), (1e-9, u64::MAX), (3.5, 0)] {
+        fix.bucket_angle_rad = Some(0.25);
+        fix.cross_slope = Some(-0.0125);
+        fix.rms_reprojection_px = Some(0.031);
+        let shared = SharedFix::new(Arc::new(fix.clone()));
+        for (after, sequence) in [(0.0, 1), (0.0123, 7), (1e-9, u64::MAX), (3.5, 0)] {
+            let now = fix.time + after;
             assert_eq!(
-                shared.json(age, sequence).expect("a template"),
-                stamped(&no_fix, age, sequence)
+                shared.json(now, sequence).expect("a template"),
+                stamped(&fix, now, sequence)
             );
         }
-    }
-
-    #[test]
-    fn a_non_finite_age_is_written_as_serde_writes_it() {
-        let fix = Fix::no_fix(10.0, 1, Vec::new());
-        let shared = SharedFix::new(fix.clone());
-        assert_eq!(
-            shared.json(f64::NAN, 3).unwrap(),
-            stamped(&fix, f64::NAN, 3)
-        );
     }
 }

@@ -62,6 +62,14 @@ fn detection(c: &mut Criterion) {
     let image = render(&camera, &pose, &scene, &RenderSettings::outdoor(7))
         .unwrap()
         .image;
+    // What "auto" adds to every detection: the flat tiles' range of a 1280×960 frame.
+    c.bench_function("flat_tile_range/outdoor 1280x960 decimate 2", |b| {
+        b.iter(|| digsight_vision::noise::flat_tile_range(black_box(&image), 2.0))
+    });
+
+    let image = render(&camera, &pose, &scene, &RenderSettings::outdoor(7))
+        .unwrap()
+        .image;
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     let detection = detector.detect(&image).unwrap().remove(0);
     let refine = RefineSettings::default();

@@ -250,9 +250,6 @@ impl Detector {
         td.nthreads = s.nthreads as i32;
         td.refine_edges = s.refine_edges;
         td.decode_sharpening = s.decode_sharpening;
-        if let WhiteBlackDiff::Fixed(t) = s.min_white_black_diff {
-            td.qtp.min_white_black_diff = t as i32;
-        }
     }
 
     /// The flat-area threshold the last [`Detector::detect`] used (grey levels).
@@ -271,14 +268,12 @@ impl Detector {
         if width > i32::MAX as u32 / 2 || height > i32::MAX as u32 / 2 {
             return Err(DetectorError::ImageTooLarge { width, height });
         }
-        if self.settings.min_white_black_diff == WhiteBlackDiff::Auto {
-            let t = self
-                .settings
-                .min_white_black_diff
-                .for_image(image, self.settings.quad_decimate);
-            // SAFETY: td is a valid detector owned by self; the field is read per detection.
-            unsafe { (*self.td).qtp.min_white_black_diff = t as i32 };
-        }
+        let threshold = self
+            .settings
+            .min_white_black_diff
+            .for_image(image, self.settings.quad_decimate);
+        // SAFETY: td is a valid detector owned by self; the field is read per detection.
+        unsafe { (*self.td).qtp.min_white_black_diff = threshold as i32 };
         // The C library only reads the input image, so it can look at our buffer directly.
         let mut im = sys::image_u8_t {
             width: width as i32,

@@ -17,7 +17,9 @@ use image::GrayImage;
 const TILE: usize = 4;
 
 /// The grey range AprilTag sees in the flattest tenth of `image`'s tiles: the image decimated as
-/// the detector does (every `decimate`-th pixel; 1.5 counts as 1), each 4×4 tile's maximum and
+/// the detector does (every `decimate`-th pixel; 1.5, which the detector averages, counts as 1;
+/// a `quad_sigma` blur before thresholding is not mimicked, so with one the range comes out
+/// higher than the detector's and the threshold errs high), each 4×4 tile's maximum and
 /// minimum dilated over its 3×3 neighbourhood, the 10th percentile of max − min. Flat noise of
 /// σ gives about 4.2σ; and unlike a noise estimate from the finest detail (a Laplacian), it sees
 /// the noise that JPEG leaves at coarser scales — on the outdoor renders (noise 8, JPEG 75) a
@@ -30,32 +32,39 @@ pub fn flat_tile_range(image: &GrayImage, decimate: f32) -> f64 {
         return 0.0;
     }
     let px = image.as_raw();
-    let mut lo = vec![u8::MAX; tw * th];
-    let mut hi = vec![0u8; tw * th];
-    for ty in 0..th {
-        for dy in 0..TILE {
-            let row = &px[(ty * TILE + dy) * step * w..][..w];
-            for tx in 0..tw {
-                let (mut a, mut b) = (u8::MAX, 0u8);
-                for dx in 0..TILE {
-                    let v = row[(tx * TILE + dx) * step];
-                    a = a.min(v);
-                    b = b.max(v);
+    // Tile ranges for the tile rows centred every CENTRE_ROW_STEP rows: each needs its own row
+    // and the two beside it, so half the image is read. A tenth of some 3 000 tiles is plenty.
+    let mut lo = vec![u8::MAX; 3 * tw];
+    let mut hi = vec![0u8; 3 * tw];
+    let mut row = vec![0u8; tw * TILE];
+    let mut histogram = [0u32; 256];
+    for centre in (1..th - 1).step_by(CENTRE_ROW_STEP) {
+        lo.fill(u8::MAX);
+        hi.fill(0);
+        for (k, ty) in (centre - 1..=centre + 1).enumerate() {
+            let (lo, hi) = (&mut lo[k * tw..][..tw], &mut hi[k * tw..][..tw]);
+            for dy in 0..TILE {
+                // The decimated row, gathered so that each tile's four pixels are contiguous.
+                let source = &px[(ty * TILE + dy) * step * w..][..w];
+                for (r, &v) in row.iter_mut().zip(source.iter().step_by(step)) {
+                    *r = v;
                 }
-                let i = ty * tw + tx;
-                lo[i] = lo[i].min(a);
-                hi[i] = hi[i].max(b);
+                for ((tile, l), h) in row.chunks_exact(TILE).zip(lo.iter_mut()).zip(hi.iter_mut()) {
+                    let (a, b) = tile
+                        .iter()
+                        .fold((u8::MAX, 0u8), |(a, b), &v| (a.min(v), b.max(v)));
+                    *l = (*l).min(a);
+                    *h = (*h).max(b);
+                }
             }
         }
-    }
-    let mut histogram = [0u32; 256];
-    for ty in 1..th - 1 {
+        // Each tile's range over its 3×3 neighbourhood.
         for tx in 1..tw - 1 {
             let (mut a, mut b) = (u8::MAX, 0u8);
-            for y in ty - 1..=ty + 1 {
+            for k in 0..3 {
                 for x in tx - 1..=tx + 1 {
-                    a = a.min(lo[y * tw + x]);
-                    b = b.max(hi[y * tw + x]);
+                    a = a.min(lo[k * tw + x]);
+                    b = b.max(hi[k * tw + x]);
                 }
             }
             histogram[(b - a) as usize] += 1;
@@ -72,6 +81,10 @@ pub fn flat_tile_range(image: &GrayImage, decimate: f32) -> f64 {
     }
     255.0
 }
+
+/// Tile rows between the rows whose tiles are counted (a 1280×960 frame at decimate 2: 20 rows
+/// of 158 tiles).
+const CENTRE_ROW_STEP: usize = 6;
 
 /// The share of tiles taken as flat: any scene has a tenth of its area without edges.
 const FLAT_FRACTION: f64 = 0.1;

@@ -68,8 +68,8 @@ pub struct PrototypeArgs {
     /// The stick marker follows prototype.md's digging trajectory over the frames instead of
     /// jittering about (0.5, d, 1.0): reached out at 2.0 m from 5 to 12 m, lowered to 0.3 m,
     /// dragged back to 7 m, lifted back to 2.0 m at 5 m, its top pitched away from the camera up
-    /// to 30° and its yaw swinging ±10° ([`dig_cycle`]). `--distance` and the jitters are unused.
-    #[arg(long)]
+    /// to 30° and its yaw swinging ±10° ([`dig_cycle`]). Not with `--distance` or the jitters.
+    #[arg(long, conflicts_with_all = ["distance", "height_jitter", "yaw_jitter_deg"])]
     pub cycle: bool,
     /// How the frames are made: `outdoor` (the supersampling renderer's outdoor camera: defocus
     /// σ 2 px, clutter, uneven light, noise 8, JPEG 75), `clean` (the same renderer, issue 15's
@@ -207,6 +207,19 @@ struct TruthLine {
 const DIG_WAYPOINTS: [(f64, f64); 5] =
     [(5.0, 2.0), (12.0, 2.0), (12.0, 0.3), (7.0, 0.3), (5.0, 2.0)];
 
+/// The middle of the dig cycle's box of distances and heights, at the marker's x: what
+/// prototype.md has the stick camera look at, (0.5, 8.5, 1.15).
+fn dig_cycle_middle() -> Point3<f64> {
+    let span = |f: fn(&(f64, f64)) -> f64| {
+        let values = DIG_WAYPOINTS.iter().map(f);
+        let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+        0.5 * (lo + hi)
+    };
+    Point3::new(0.5, span(|w| w.0), span(|w| w.1))
+}
+
 /// The stick marker at phase `s` ∈ [0, 1) of the dig cycle: (distance, height, yaw, pitch), m
 /// and radians. Equal time on each leg; the pitch (top away from the camera) peaks at 30° as
 /// the teeth reach the bottom, the yaw swings ±10° once per cycle.
@@ -322,7 +335,7 @@ pub fn prototype(args: &PrototypeArgs) -> anyhow::Result<()> {
     };
     // On the dig cycle the camera that watches the stick is the one looking at its middle.
     let nominal = if args.cycle {
-        Point3::new(0.5, 8.5, 1.15)
+        dig_cycle_middle()
     } else {
         Point3::new(0.5, args.distance, 1.0)
     };

@@ -192,7 +192,7 @@ async fn run(
             _ = tick.tick() => {
                 let latest = fixes.borrow().clone();
                 match client.holding() {
-                    Ok(()) => client.stale_notice(latest.as_deref().map(|s| &s.fix)).await,
+                    Ok(()) => client.stale_notice(latest.as_deref().map(|s| &*s.fix)).await,
                     Err(()) => Err(()),
                 }
             }
@@ -291,15 +291,13 @@ impl Client<'_> {
         }
         self.held = false;
         self.sequence += 1;
-        // Not stale (checked above), so stamping sets only these two fields: the text made once
-        // for every client, with this client's two numbers in it.
-        let text = shared
-            .json(now - fix.time, self.sequence)
-            .unwrap_or_else(|| {
-                let mut fix = fix.clone();
-                fix.stamp(now, self.sequence, self.max_age);
-                json(&fix)
-            });
+        // Not stale (checked above), so stamping would set only `age_s` and `sequence`: the text
+        // made once for every client, with this client's two numbers in it.
+        let text = shared.json(now, self.sequence).unwrap_or_else(|| {
+            let mut fix = Fix::clone(fix);
+            fix.stamp(now, self.sequence, self.max_age);
+            json(&fix)
+        });
         send(&mut self.socket, &text, self.counts).await?;
         self.last_fix_sent = Some(Instant::now());
         self.last_stale_sent = None;
