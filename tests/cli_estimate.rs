@@ -225,6 +225,16 @@ fn site_configuration_errors_name_the_file_and_the_field() {
             "{msg}"
         );
     }
+    let msg = config_error(|s| format!("{s}\n[tracking]\nmax_search_gap_s = -1.0\n"));
+    assert!(
+        msg.contains("tracking")
+            && msg.contains("max_search_gap_s")
+            && msg.contains("-1")
+            && msg.contains("a positive time in seconds"),
+        "{msg}"
+    );
+    let msg = config_error(|s| format!("{s}\n[tracking]\nregion_margin = 2\n"));
+    assert!(msg.contains("region_margin"), "{msg}");
 }
 
 /// config/prototype-a.toml with a bucket on the dipper (config/sim-stick.json's teeth and

@@ -51,18 +51,7 @@ fn renders_the_prototype_at_10_m_and_the_estimator_finds_the_truth_within_3_sigm
     let config = prototype_b_config();
     let _ = assert_estimates_cover_the_truth(&config, &frames, &truth);
 
-    let out = digsight(&[
-        "sim",
-        "bench",
-        "--config",
-        config.to_str().unwrap(),
-        "--frames",
-        frames.to_str().unwrap(),
-        "--repeat",
-        "2",
-    ]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let timing: serde_json::Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+    let timing = sim_bench(&config, &frames, &["--repeat", "2"]);
     assert_eq!(timing["frames"], 3);
     assert_eq!(timing["not_ok"], 0);
     let passes = timing["seconds_per_frame"].as_array().unwrap();
@@ -73,6 +62,38 @@ fn renders_the_prototype_at_10_m_and_the_estimator_finds_the_truth_within_3_sigm
             .flat_map(|p| p.as_array().unwrap())
             .all(|s| s.as_f64().unwrap() > 0.0)
     );
+    // At 30 Hz each pass starts with a full search and tracks the tags from there (the jitter,
+    // up to 0.2 m a frame, stays within a region's margin of a tag size).
+    for camera in timing["tracking"].as_array().unwrap() {
+        assert_eq!(camera["frames"], 6, "{timing}");
+        assert_eq!(camera["full_searches"], 2, "{timing}");
+        assert_eq!(camera["region_searches"], 4, "{timing}");
+        assert_eq!(camera["missing_fallbacks"], 0, "{timing}");
+    }
+    let timing = sim_bench(&config, &frames, &["--no-tracking"]);
+    for camera in timing["tracking"].as_array().unwrap() {
+        assert_eq!(camera["full_searches"], 3, "{timing}");
+    }
+}
+
+/// `digsight sim bench` of `frames` with `args`: its JSON.
+fn sim_bench(
+    config: &std::path::Path,
+    frames: &std::path::Path,
+    args: &[&str],
+) -> serde_json::Value {
+    let mut all = vec![
+        "sim",
+        "bench",
+        "--config",
+        config.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ];
+    all.extend_from_slice(args);
+    let out = digsight(&all);
+    assert!(out.status.success(), "{}", stderr(&out));
+    serde_json::from_str(stdout(&out).trim()).unwrap()
 }
 
 /// `digsight sim prototype` with `args` into `frames`, which it must fill (the stick marker at

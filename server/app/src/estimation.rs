@@ -4,7 +4,9 @@
 
 use digsight_guidance::fix::{Fix, Reason, ReasonCode, ToothName};
 use digsight_network::{Frame, Loss, NodeId, Solution, SolveSettings, solve};
-use digsight_vision::{CameraModel, Detection, Detector, RefineSettings, refine_detections};
+use digsight_vision::{
+    CameraModel, Detection, Detector, RefineSettings, Tracker, TrackerStats, refine_detections,
+};
 use image::GrayImage;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -71,6 +73,8 @@ pub type CameraDetections = Option<(Vec<Detection>, Vec<String>)>;
 pub struct Estimator {
     pub layout: Layout,
     detectors: Vec<Detector>,
+    /// One per camera, beside its detector: where its tags were, for the next frame's search.
+    trackers: Vec<Tracker>,
     site: SiteConfig,
     solve: SolveSettings,
     guidance: Option<Guidance>,
@@ -83,6 +87,11 @@ impl Estimator {
             .cameras
             .iter()
             .map(|_| Detector::new(site.detector.clone()))
+            .collect::<Result<Vec<_>, _>>()?;
+        let trackers = layout
+            .cameras
+            .iter()
+            .map(|_| Tracker::new(site.tracking.clone()))
             .collect::<Result<Vec<_>, _>>()?;
         let e = &site.estimator;
         let loss = match e.robust_loss.as_str() {
@@ -106,6 +115,7 @@ impl Estimator {
         Ok(Estimator {
             layout,
             detectors,
+            trackers,
             site,
             solve,
             guidance,
@@ -121,12 +131,32 @@ impl Estimator {
         Ok(())
     }
 
-    /// Detects and refines every camera's tags, the cameras in parallel on rayon's pool (their
-    /// detectors are independent; the pool's threads live as long as the process, so a frame
-    /// spawns none); `None` for a camera without an image.
+    /// Detects and refines every camera's tags, each image searched whole, the cameras in
+    /// parallel on rayon's pool (their detectors are independent; the pool's threads live as
+    /// long as the process, so a frame spawns none); `None` for a camera without an image.
     pub(crate) fn detect_all(
         &mut self,
         images: &[Option<GrayImage>],
+    ) -> anyhow::Result<Vec<CameraDetections>> {
+        self.detect_each(images, None)
+    }
+
+    /// [`Estimator::detect_all`] for the frame captured at `time` (s) of a sequence: each
+    /// camera's tracker searches around its tags when it can (`[tracking]`; the same frame
+    /// through a full search whenever a tracked tag is missing, and one at least every
+    /// `max_search_gap_s`).
+    pub(crate) fn detect_all_at(
+        &mut self,
+        images: &[Option<GrayImage>],
+        time: f64,
+    ) -> anyhow::Result<Vec<CameraDetections>> {
+        self.detect_each(images, Some(time))
+    }
+
+    fn detect_each(
+        &mut self,
+        images: &[Option<GrayImage>],
+        time: Option<f64>,
     ) -> anyhow::Result<Vec<CameraDetections>> {
         let refine = self
             .site
@@ -136,17 +166,34 @@ impl Estimator {
         let net = &self.layout.network;
         self.detectors
             .par_iter_mut()
+            .zip(self.trackers.par_iter_mut())
             .zip(self.layout.cameras.par_iter())
             .zip(images.par_iter())
-            .map(|((detector, (name, node)), image)| -> anyhow::Result<_> {
-                let Some(image) = image else { return Ok(None) };
-                let model = net
-                    .camera(*node)
-                    .copied()
-                    .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
-                Ok(Some(detect_camera(detector, &model, name, image, refine)?))
-            })
+            .map(
+                |(((detector, tracker), (name, node)), image)| -> anyhow::Result<_> {
+                    let Some(image) = image else { return Ok(None) };
+                    let model = net
+                        .camera(*node)
+                        .copied()
+                        .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
+                    let detections = match time {
+                        Some(t) => tracker.detect(detector, image, t)?,
+                        None => detector.detect(image)?,
+                    };
+                    Ok(Some(refine_camera(&model, name, image, detections, refine)))
+                },
+            )
             .collect()
+    }
+
+    /// What each camera's tracker has done so far, in the site's camera order.
+    pub fn tracking_stats(&self) -> Vec<TrackerStats> {
+        self.trackers.iter().map(Tracker::stats).collect()
+    }
+
+    /// Forgets every tracked tag (a sequence starts again): the next frame is searched whole.
+    pub fn reset_tracking(&mut self) {
+        self.trackers.iter_mut().for_each(Tracker::reset);
     }
 
     /// Detects and refines every camera's tags and gathers them into the network's frame; also
@@ -208,7 +255,9 @@ impl Estimator {
 
     /// Estimates one frame from the images of the cameras that have one (`None`: no image).
     /// `reading` is the potentiometer's for this frame, `time` its capture time (s since the
-    /// Unix epoch), both for the guidance.
+    /// Unix epoch), both for the guidance. Frames are a sequence in capture order: the tag
+    /// trackers search around the last frame's tags (a time not after the last one starts the
+    /// tracking again with a full search).
     pub fn estimate(
         &mut self,
         frame: u64,
@@ -216,7 +265,7 @@ impl Estimator {
         reading: Option<f64>,
         time: f64,
     ) -> anyhow::Result<FrameResult> {
-        let seen = self.detect_all(images)?;
+        let seen = self.detect_all_at(images, time)?;
         self.estimate_detections(frame, &seen, reading, time)
     }
 
@@ -361,16 +410,15 @@ fn missing_status(
 
 /// One camera's detections, refined (see `refine_detections` for what is kept), and a line for
 /// every tag not refined.
-fn detect_camera(
-    detector: &mut Detector,
+fn refine_camera(
     model: &CameraModel,
     name: &str,
     image: &GrayImage,
+    mut detections: Vec<Detection>,
     refine: Option<&RefineSettings>,
-) -> anyhow::Result<(Vec<Detection>, Vec<String>)> {
-    let mut detections = detector.detect(image)?;
+) -> (Vec<Detection>, Vec<String>) {
     let Some(settings) = refine else {
-        return Ok((detections, Vec::new()));
+        return (detections, Vec::new());
     };
     let not_refined = refine_detections(image, model, &mut detections, settings)
         .into_iter()
@@ -379,7 +427,7 @@ fn detect_camera(
             format!("{name} {} {} {fate}: {}", n.family, n.id, n.error)
         })
         .collect();
-    Ok((detections, not_refined))
+    (detections, not_refined)
 }
 
 fn position_report(

@@ -398,7 +398,7 @@ impl EstimateStage {
         let detecting = Instant::now();
         let seen = match &c.detections {
             Some(seen) => seen.clone(),
-            None => self.estimator.detect_all(&c.images)?,
+            None => self.estimator.detect_all_at(&c.images, c.time)?,
         };
         let detect_ms = detecting.elapsed().as_secs_f64() * 1e3;
         let mut recording_error = None;

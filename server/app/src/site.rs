@@ -11,6 +11,7 @@ use anyhow::{Context, bail};
 use digsight_vision::render::placement::{facing, look_at, turned};
 use digsight_vision::{
     CameraModel, DetectorSettings, Distortion, Intrinsics, MarkerBoard, RefineSettings, TagFamily,
+    TrackingSettings,
 };
 use nalgebra::{
     Isometry3, Matrix3, Matrix6, Point3, Quaternion, Rotation3, SMatrix, Translation3,
@@ -30,6 +31,10 @@ pub struct SiteConfig {
     pub detector: DetectorSettings,
     #[serde(default)]
     pub refine: RefineConfig,
+    /// Detecting in regions of interest around each tag's predicted position between full-frame
+    /// searches (`digsight_vision::tracking`).
+    #[serde(default)]
+    pub tracking: TrackingSettings,
     #[serde(default)]
     pub bodies: Vec<BodyConfig>,
     pub cameras: Vec<CameraConfig>,
@@ -576,6 +581,9 @@ impl SiteConfig {
         self.detector
             .validate()
             .map_err(|err| self.fail("detector".into(), err))?;
+        self.tracking
+            .validate()
+            .map_err(|err| self.fail("tracking".into(), err))?;
         if !(self.refine.settings.gamma.is_finite() && self.refine.settings.gamma > 0.0) {
             return Err(self.fail("refine.gamma".into(), "expected a positive number"));
         }

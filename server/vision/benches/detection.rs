@@ -62,6 +62,29 @@ fn detection(c: &mut Criterion) {
     let image = render(&camera, &pose, &scene, &RenderSettings::outdoor(7))
         .unwrap()
         .image;
+    // A tracked frame (`tracking`): the same outdoor frame searched only in the region a
+    // tracker would give the 10 m tag (its box and one tag size around it).
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let found = detector.detect(&image).unwrap();
+    let mut tracker = digsight_vision::Tracker::new(Default::default()).unwrap();
+    tracker.detect(&mut detector, &image, 0.0).unwrap();
+    let digsight_vision::tracking::Search::Regions(regions) =
+        tracker.plan(1.0 / 30.0, image.width(), image.height(), &detector)
+    else {
+        panic!("a 10 m tag is tracked in a region")
+    };
+    assert_eq!(
+        detector.detect_regions(&image, &regions).unwrap().len(),
+        found.len()
+    );
+    c.bench_function("detect_1280x960/outdoor/tracked region/auto", |b| {
+        b.iter(|| {
+            detector
+                .detect_regions(black_box(&image), &regions)
+                .unwrap()
+        })
+    });
+
     // What "auto" adds to every detection: the flat tiles' range of a 1280×960 frame.
     c.bench_function("flat_tile_range/outdoor 1280x960 decimate 2", |b| {
         b.iter(|| digsight_vision::noise::flat_tile_range(black_box(&image), 2.0))

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::family::{FamilyHandle, TagFamily};
 use crate::noise::{flat_tile_range, white_black_diff_for};
+use crate::tracking::Region;
 
 /// Our pixel coordinate = AprilTag's − this.
 pub const APRILTAG_PIXEL_OFFSET: f64 = 0.5;
@@ -268,51 +269,98 @@ impl Detector {
         if width > i32::MAX as u32 / 2 || height > i32::MAX as u32 / 2 {
             return Err(DetectorError::ImageTooLarge { width, height });
         }
+        self.set_threshold(image);
+        let mut out = self.detect_view(image, None);
+        sort_detections(&mut out);
+        Ok(out)
+    }
+
+    /// [`Detector::detect`] in each of `regions` of `image` (clipped to it) only: what a tracked
+    /// frame searches ([`crate::tracking`]). The flat-area threshold is the whole image's, and
+    /// the coordinates are the whole image's.
+    pub fn detect_regions(
+        &mut self,
+        image: &GrayImage,
+        regions: &[Region],
+    ) -> Result<Vec<Detection>, DetectorError> {
+        let (width, height) = image.dimensions();
+        if width > i32::MAX as u32 / 2 || height > i32::MAX as u32 / 2 {
+            return Err(DetectorError::ImageTooLarge { width, height });
+        }
+        self.set_threshold(image);
+        let mut out = Vec::new();
+        for r in regions {
+            let x = r.x.min(width);
+            let y = r.y.min(height);
+            let clipped = Region {
+                x,
+                y,
+                width: r.width.min(width - x),
+                height: r.height.min(height - y),
+            };
+            if clipped.width > 0 && clipped.height > 0 {
+                out.extend(self.detect_view(image, Some(clipped)));
+            }
+        }
+        sort_detections(&mut out);
+        Ok(out)
+    }
+
+    fn set_threshold(&mut self, image: &GrayImage) {
         let threshold = self
             .settings
             .min_white_black_diff
             .for_image(image, self.settings.quad_decimate);
         // SAFETY: td is a valid detector owned by self; the field is read per detection.
         unsafe { (*self.td).qtp.min_white_black_diff = threshold as i32 };
-        // The C library only reads the input image, so it can look at our buffer directly.
+    }
+
+    /// The C detector on `image` or one region of it (inside the image), in its coordinates.
+    fn detect_view(&mut self, image: &GrayImage, region: Option<Region>) -> Vec<Detection> {
+        let (width, height) = image.dimensions();
+        let r = region.unwrap_or(Region {
+            x: 0,
+            y: 0,
+            width,
+            height,
+        });
+        debug_assert!(r.x + r.width <= width && r.y + r.height <= height);
+        let start = r.y as usize * width as usize + r.x as usize;
+        // The C library only reads the input image, so it can look at our buffer directly; a
+        // region is the same buffer with the image's stride.
         let mut im = sys::image_u8_t {
-            width: width as i32,
-            height: height as i32,
+            width: r.width as i32,
+            height: r.height as i32,
             stride: width as i32,
-            buf: image.as_raw().as_ptr() as *mut u8,
+            buf: image.as_raw()[start..].as_ptr() as *mut u8,
         };
-        // SAFETY: im describes a live buffer of stride*height bytes; td is valid. The returned
-        // array and its detections are ours and freed below.
-        let mut out = unsafe {
+        let offset = nalgebra::Vector2::new(f64::from(r.x), f64::from(r.y));
+        // SAFETY: im describes rows of `stride` bytes inside a live buffer (the region lies
+        // inside the image); td is valid. The returned array and its detections are ours and
+        // freed below.
+        unsafe {
             let zarray = sys::apriltag_detector_detect(self.td, &mut im);
             let n = (*zarray).size as usize;
             let items = std::slice::from_raw_parts(
                 (*zarray).data as *const *mut sys::apriltag_detection_t,
                 n,
             );
-            let out: Vec<Detection> = items.iter().map(|&d| self.convert(&*d)).collect();
+            let out: Vec<Detection> = items.iter().map(|&d| self.convert(&*d, offset)).collect();
             sys::apriltag_detections_destroy(zarray);
             out
-        };
-        // The C library's order depends on its worker threads; ours must not.
-        out.sort_by(|a, b| {
-            (a.family, a.id)
-                .cmp(&(b.family, b.id))
-                .then(a.center.x.total_cmp(&b.center.x))
-                .then(a.center.y.total_cmp(&b.center.y))
-        });
-        Ok(out)
+        }
     }
 
-    fn convert(&self, d: &sys::apriltag_detection_t) -> Detection {
+    fn convert(&self, d: &sys::apriltag_detection_t, offset: nalgebra::Vector2<f64>) -> Detection {
         let family = self
             .families
             .iter()
             .find(|h| h.ptr == d.family)
             .map(|h| h.family)
             .unwrap_or(self.settings.families[0]);
-        let ours =
-            |p: [f64; 2]| Point2::new(p[0] - APRILTAG_PIXEL_OFFSET, p[1] - APRILTAG_PIXEL_OFFSET);
+        let ours = |p: [f64; 2]| {
+            Point2::new(p[0] - APRILTAG_PIXEL_OFFSET, p[1] - APRILTAG_PIXEL_OFFSET) + offset
+        };
         Detection {
             family,
             id: d.id as u32,
@@ -324,6 +372,16 @@ impl Detector {
             corner_standing_covariance: None,
         }
     }
+}
+
+/// The C library's order depends on its worker threads; ours must not.
+fn sort_detections(out: &mut [Detection]) {
+    out.sort_by(|a, b| {
+        (a.family, a.id)
+            .cmp(&(b.family, b.id))
+            .then(a.center.x.total_cmp(&b.center.x))
+            .then(a.center.y.total_cmp(&b.center.y))
+    });
 }
 
 impl Drop for Detector {

@@ -10,6 +10,7 @@ pub mod noise;
 pub(crate) mod pixel_footprint;
 pub mod refine;
 pub mod render;
+pub mod tracking;
 
 pub use camera::{CameraError, CameraModel, Distortion, Intrinsics, Projection};
 pub use detection::{Detection, Detector, DetectorError, DetectorSettings, WhiteBlackDiff};
@@ -18,3 +19,4 @@ pub use marker::{BoardTag, MarkerBoard, MarkerError};
 pub use refine::{
     NotRefined, RefineError, RefineSettings, Refined, refine_corners, refine_detections,
 };
+pub use tracking::{Region, Tracker, TrackerStats, TrackingSettings};

@@ -174,14 +174,23 @@ pub struct NotRefined {
 /// image border, washed out, a fit that wandered off) is dropped, since AprilTag's corners there
 /// are guesses; a tag the edge model does not cover (data bits outside its border, a tiny tag)
 /// keeps AprilTag's corners and no covariance, for the site's σ_u. Returns those not refined.
+///
+/// The tags are refined in parallel on rayon's pool: one camera often sees most of the tags (a
+/// benchmark board of four against the stick's one), and the refinement is most of a frame.
 pub fn refine_detections(
     image: &GrayImage,
     camera: &CameraModel,
     detections: &mut Vec<Detection>,
     settings: &RefineSettings,
 ) -> Vec<NotRefined> {
+    use rayon::prelude::*;
+    let mut results = detections
+        .par_iter()
+        .map(|d| refine_corners(image, camera, d, settings))
+        .collect::<Vec<_>>()
+        .into_iter();
     let mut not_refined = Vec::new();
-    detections.retain_mut(|d| match refine_corners(image, camera, d, settings) {
+    detections.retain_mut(|d| match results.next().expect("one result a detection") {
         Ok(r) => {
             d.corners = r.corners;
             d.corner_covariance = Some(r.covariance);

@@ -11,7 +11,10 @@ use crate::frames::{AtomicFile, FrameFolder, load_frame, read_sensors};
 use crate::site::SiteConfig;
 
 pub fn run(args: &EstimateArgs) -> anyhow::Result<()> {
-    let site = SiteConfig::load(&args.config)?;
+    let mut site = SiteConfig::load(&args.config)?;
+    // A folder's frames need not be a sequence (their times are file dates): each is searched
+    // whole, so its result does not depend on the frames before it.
+    site.tracking.enabled = false;
     let mut estimator = Estimator::new(site)?;
     let cameras: Vec<String> = estimator
         .layout

@@ -163,6 +163,13 @@ pub struct BenchArgs {
     /// Passes over the folder (the first also warms caches; every pass is reported).
     #[arg(long, default_value_t = 1)]
     pub repeat: u32,
+    /// The frames are taken as captured at this rate, in number order: the tag tracker's
+    /// schedule runs on capture times (`[tracking]`).
+    #[arg(long, default_value_t = 30.0)]
+    pub rate: f64,
+    /// Search every frame whole, whatever the site's `[tracking]` says.
+    #[arg(long)]
+    pub no_tracking: bool,
 }
 
 /// A pose as `truth.jsonl` and `scene.json` write it: T_parent_child as a 4×4 matrix, rows.
@@ -620,7 +627,13 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     if args.repeat == 0 {
         bail!("--repeat 0: expected at least one pass");
     }
-    let site = SiteConfig::load(&args.config)?;
+    if !(args.rate.is_finite() && args.rate > 0.0) {
+        bail!("--rate {}: expected a positive frame rate in Hz", args.rate);
+    }
+    let mut site = SiteConfig::load(&args.config)?;
+    if args.no_tracking {
+        site.tracking.enabled = false;
+    }
     let detector_threads = site.detector.nthreads;
     let mut estimator = Estimator::new(site)?;
     let cameras: Vec<String> = estimator
@@ -641,12 +654,16 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     }
     let mut passes = Vec::new();
     let mut not_ok = 0usize;
+    let first = frames[0].0;
     for _ in 0..args.repeat {
+        // Each pass is a sequence of its own, tracked from a full search.
+        estimator.reset_tracking();
         let mut seconds = Vec::with_capacity(frames.len());
         for (n, images) in &frames {
+            let time = (n - first) as f64 / args.rate;
             let start = Instant::now();
             let result = estimator
-                .estimate(*n, images, None, 0.0)
+                .estimate(*n, images, None, time)
                 .with_context(|| format!("frame {n}"))?;
             seconds.push(start.elapsed().as_secs_f64());
             not_ok += usize::from(result.status != "ok");
@@ -663,6 +680,9 @@ pub fn bench(args: &BenchArgs) -> anyhow::Result<()> {
             // detected on its own thread besides.
             "detector_threads_per_camera": detector_threads,
             "camera_threads": cameras.len(),
+            "rate_hz": args.rate,
+            // Per camera, over every pass: frames searched whole or in regions only.
+            "tracking": estimator.tracking_stats(),
             "seconds_per_frame": passes,
         })
     );
