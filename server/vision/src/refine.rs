@@ -288,29 +288,38 @@ pub fn refine_corners(
         edge: 0,
         reason: "the detected quad is degenerate",
     })?;
-    for k in 0..4 {
-        let (a, b) = (ideal[k], ideal[(k + 1) % 4]);
-        let cell_along = lengths[k] / cells as f64;
-        // Across this edge the cells are as deep as the neighbouring edges are long.
-        let cell_across = (lengths[(k + 1) % 4] + lengths[(k + 3) % 4]) / (2.0 * cells as f64);
-        let cell = cell_along.min(cell_across);
-        if cell < MIN_CELL_PX {
-            return Err(RefineError::TooSmall(cell));
-        }
-        let geometry = EdgeGeometry {
-            a,
-            b,
-            centre,
-            cell_along,
-            cell_across,
-            inner_white: inner_ring(&bitmap, family, k),
-            to_image: &to_image,
-            edge: k,
-            cells,
-            quiet_zone_cells,
-        };
-        let (edge, fit) = fit_edge(&sampler, &geometry, settings)
-            .map_err(|reason| RefineError::Edge { edge: k, reason })?;
+    // The four edges are independent fits: in parallel, so that a camera with one tag in view
+    // still uses both cores (the first edge's error in order is the one reported, as before).
+    use rayon::prelude::*;
+    let results: Vec<Result<(FittedEdge, EdgeFit), RefineError>> = (0..4usize)
+        .into_par_iter()
+        .map(|k| {
+            let (a, b) = (ideal[k], ideal[(k + 1) % 4]);
+            let cell_along = lengths[k] / cells as f64;
+            // Across this edge the cells are as deep as the neighbouring edges are long.
+            let cell_across = (lengths[(k + 1) % 4] + lengths[(k + 3) % 4]) / (2.0 * cells as f64);
+            let cell = cell_along.min(cell_across);
+            if cell < MIN_CELL_PX {
+                return Err(RefineError::TooSmall(cell));
+            }
+            let geometry = EdgeGeometry {
+                a,
+                b,
+                centre,
+                cell_along,
+                cell_across,
+                inner_white: inner_ring(&bitmap, family, k),
+                to_image: &to_image,
+                edge: k,
+                cells,
+                quiet_zone_cells,
+            };
+            fit_edge(&sampler, &geometry, settings)
+                .map_err(|reason| RefineError::Edge { edge: k, reason })
+        })
+        .collect();
+    for (k, result) in results.into_iter().enumerate() {
+        let (edge, fit) = result?;
         fitted.push(edge);
         edges[k] = fit;
     }
