@@ -248,6 +248,16 @@ pub fn delete(addr: SocketAddr, path: &str) -> (u16, String) {
     request(addr, "DELETE", path, None)
 }
 
+/// A runtime of one worker for a bench's WebSocket clients, which must leave the cores to the
+/// server under test.
+pub fn client_runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
 /// Messages of a WebSocket route (`/api/stream`, a replay) for at most `within`, until `done`
 /// says so.
 pub fn stream(

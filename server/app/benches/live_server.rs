@@ -43,11 +43,7 @@ fn now_s() -> f64 {
 
 /// Fixes with teeth arriving at `clients` WebSocket clients for `seconds` after a warm-up.
 fn listen(addr: SocketAddr, clients: usize, seconds: f64) -> (Vec<f64>, Vec<usize>) {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .unwrap();
+    let runtime = server::client_runtime();
     runtime.block_on(async move {
         let warm_up = Duration::from_secs(2);
         let measure_from = Instant::now() + warm_up;
