@@ -75,6 +75,11 @@ pub struct Estimator {
     detectors: Vec<Detector>,
     /// One per camera, beside its detector: where its tags were, for the next frame's search.
     trackers: Vec<Tracker>,
+    /// The estimator's own threads. Why not rayon's global pool: the simulator renders on it,
+    /// and a thread of a shared pool that waits for its part of a frame's refinement steals
+    /// whatever else is queued — a whole camera's render — so a Fix waited for the next frame's
+    /// picture and went stale under load.
+    pool: rayon::ThreadPool,
     site: SiteConfig,
     solve: SolveSettings,
     guidance: Option<Guidance>,
@@ -93,6 +98,11 @@ impl Estimator {
             .iter()
             .map(|_| Tracker::new(site.tracking.clone()))
             .collect::<Result<Vec<_>, _>>()?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(std::thread::available_parallelism().map_or(2, |n| n.get()))
+            .thread_name(|i| format!("estimator-{i}"))
+            .build()
+            .map_err(|e| anyhow::anyhow!("the estimator's threads: {e}"))?;
         let e = &site.estimator;
         let loss = match e.robust_loss.as_str() {
             "cauchy" => Loss::Cauchy {
@@ -116,6 +126,7 @@ impl Estimator {
             layout,
             detectors,
             trackers,
+            pool,
             site,
             solve,
             guidance,
@@ -132,8 +143,8 @@ impl Estimator {
     }
 
     /// Detects and refines every camera's tags, each image searched whole, the cameras in
-    /// parallel on rayon's pool (their detectors are independent; the pool's threads live as
-    /// long as the process, so a frame spawns none); `None` for a camera without an image.
+    /// parallel on the estimator's own pool (their detectors are independent; its threads live as
+    /// long as the estimator, so a frame spawns none); `None` for a camera without an image.
     pub(crate) fn detect_all(
         &mut self,
         images: &[Option<GrayImage>],
@@ -164,26 +175,33 @@ impl Estimator {
             .enabled
             .then_some(&self.site.refine.settings);
         let net = &self.layout.network;
-        self.detectors
-            .par_iter_mut()
-            .zip(self.trackers.par_iter_mut())
-            .zip(self.layout.cameras.par_iter())
-            .zip(images.par_iter())
-            .map(
-                |(((detector, tracker), (name, node)), image)| -> anyhow::Result<_> {
-                    let Some(image) = image else { return Ok(None) };
-                    let model = net
-                        .camera(*node)
-                        .copied()
-                        .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
-                    let detections = match time {
-                        Some(t) => tracker.detect(detector, image, t)?,
-                        None => detector.detect(image)?,
-                    };
-                    Ok(Some(refine_camera(&model, name, image, detections, refine)))
-                },
-            )
-            .collect()
+        let (detectors, trackers, cameras) = (
+            &mut self.detectors,
+            &mut self.trackers,
+            &self.layout.cameras,
+        );
+        self.pool.install(|| {
+            detectors
+                .par_iter_mut()
+                .zip(trackers.par_iter_mut())
+                .zip(cameras.par_iter())
+                .zip(images.par_iter())
+                .map(
+                    |(((detector, tracker), (name, node)), image)| -> anyhow::Result<_> {
+                        let Some(image) = image else { return Ok(None) };
+                        let model = net
+                            .camera(*node)
+                            .copied()
+                            .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
+                        let detections = match time {
+                            Some(t) => tracker.detect(detector, image, t)?,
+                            None => detector.detect(image)?,
+                        };
+                        Ok(Some(refine_camera(&model, name, image, detections, refine)))
+                    },
+                )
+                .collect()
+        })
     }
 
     /// What each camera's tracker has done so far, in the site's camera order.
