@@ -152,9 +152,10 @@ fn tracked_frames_find_what_full_searches_find_and_new_tags_within_the_gap() {
         stats.region_searches as f64 >= 0.6 * f64::from(FRAMES),
         "{stats:?}"
     );
-    // The regions are aligned to the detector's threshold tiles: the same corners as a full
-    // search to well under the refinement's own noise (0.05–0.15 px).
-    assert!(worst_corner < 0.01, "{worst_corner} px");
+    // The regions are aligned to the detector's threshold tiles, so the refinement starts from
+    // the same quads and lands on the same corners (1.1e-5 px measured): a misaligned region or a
+    // wrong offset would show as 0.01–0.5 px.
+    assert!(worst_corner < 1e-4, "{worst_corner} px");
 }
 
 #[test]
