@@ -62,6 +62,7 @@ fn each_session_has_a_rerun_recording_of_the_scene_and_the_fixes() {
     let (_, list) = get(server.addr, "/api/sessions");
     let list: serde_json::Value = serde_json::from_str(&list).unwrap();
     let id = list[0]["id"].as_str().unwrap().to_string();
+    wait_for_recorded_image(&server.sessions.join(&id));
 
     // The download route serves the file being written: Rerun's stream header first.
     let (code, rrd) = get_bytes(server.addr, &format!("/api/sessions/{id}/recording.rrd"));

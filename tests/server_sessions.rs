@@ -185,7 +185,7 @@ fn a_second_server_sees_the_live_session_as_running_and_deletes_it_only_once_its
         std::thread::sleep(Duration::from_millis(200));
     };
     assert!(error.contains("deleted"), "{error}");
-    // Ten more frames at the sim's 2 Hz, images among them.
+    // Seventy-five more frames at the sim's 15 Hz, images among them.
     std::thread::sleep(Duration::from_secs(5));
     assert!(!own_dir.exists(), "the deleted folder stays deleted");
 }
@@ -199,6 +199,7 @@ fn recorded_session() -> (tempfile::TempDir, PathBuf, String) {
     let mut server = start_in(&sessions, &["--config", &sim_config()]);
     wait_for_guided_fixes(server.addr, 3);
     let id = own_session(server.addr);
+    wait_for_recorded_image(&sessions.join(&id));
     server.child.kill().unwrap();
     server.child.wait().unwrap();
     (scratch, sessions, id)

@@ -285,7 +285,7 @@ fn a_bad_device_table_names_the_site_file_and_the_field() {
     );
     let mut text = std::fs::read_to_string(&config).unwrap();
     assert!(
-        text.trim_end().ends_with("max_fix_age_ms = 900"),
+        text.trim_end().ends_with("max_fix_age_ms = 250"),
         "[server] is the last table"
     );
     text.push_str("pairing_tolerance_ms = 0\n");

@@ -297,6 +297,26 @@ pub fn wait_for_guided_fixes(addr: SocketAddr, n: usize) {
     });
 }
 
+/// Waits (30 s at most) until the session at `dir` has a recorded image on disk: the recorder
+/// writes them behind the Fixes, and at the simulator's 15 Hz a few Fixes come first.
+pub fn wait_for_recorded_image(dir: &Path) {
+    let images = dir.join("images");
+    let has_jpg = |camera: std::fs::DirEntry| {
+        std::fs::read_dir(camera.path()).is_ok_and(|mut files| {
+            files.any(|f| f.is_ok_and(|f| f.path().extension().is_some_and(|e| e == "jpg")))
+        })
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !std::fs::read_dir(&images).is_ok_and(|cameras| cameras.flatten().any(has_jpg)) {
+        assert!(
+            Instant::now() < deadline,
+            "no recorded image in {}",
+            images.display()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// The folder of the one session a server recorded (the server may be gone).
 pub fn session_dir(server: &Server) -> PathBuf {
     std::fs::read_dir(&server.sessions)
@@ -307,7 +327,7 @@ pub fn session_dir(server: &Server) -> PathBuf {
         .expect("a session folder")
 }
 
-/// A copy of config/sim-site.toml with absolute paths and the default 250 ms stale limit;
+/// A copy of config/sim-site.toml with absolute paths (its stale limit is the default 250 ms);
 /// `edit` may change its text further.
 pub fn sim_site_copy(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf {
     let text = std::fs::read_to_string(repo("config/sim-site.toml"))
@@ -319,8 +339,7 @@ pub fn sim_site_copy(dir: &Path, edit: impl FnOnce(String) -> String) -> PathBuf
         .replace(
             "\"../design_profiles/",
             &format!("\"{}/", repo("design_profiles").display()),
-        )
-        .replace("max_fix_age_ms = 900", "max_fix_age_ms = 250");
+        );
     let path = dir.join("site.toml");
     std::fs::write(&path, edit(text)).unwrap();
     path

@@ -5,6 +5,7 @@
 
 use anyhow::{Context, anyhow, bail};
 use digsight_vision::CameraModel;
+use digsight_vision::render::fixed_camera::FixedCamera;
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use image::GrayImage;
 use nalgebra::Isometry3;
@@ -117,16 +118,73 @@ impl SimScene {
 
     /// Every marker placed in the world for this state, but those `hidden` says are covered.
     pub fn scene(&self, state: &MachineState, hidden: impl Fn(&str) -> bool) -> Scene {
+        self.placed(state, |m| !hidden(&m.name))
+    }
+
+    /// Every marker that moves with the dipper placed for this state, but those `hidden` says
+    /// are covered: what a [`FixedCamera`] draws each frame.
+    pub fn moving(&self, state: &MachineState, hidden: impl Fn(&str) -> bool) -> Scene {
+        self.placed(state, |m| {
+            matches!(m.mount, Mount::Pin(_)) && !hidden(&m.name)
+        })
+    }
+
+    fn placed(&self, state: &MachineState, keep: impl Fn(&SimMarker) -> bool) -> Scene {
         Scene {
             markers: self
                 .markers
                 .iter()
-                .filter(|m| !hidden(&m.name))
+                .filter(|m| keep(m))
                 .map(|m| PlacedMarker {
                     board: m.board.clone(),
                     pose: m.mount.world_pose(state),
                 })
                 .collect(),
+        }
+    }
+
+    /// Whether marker `name` stands still: fixed in the world or on the cab, which the dig
+    /// cycle does not move.
+    pub fn is_fixed(&self, name: &str) -> bool {
+        self.markers
+            .iter()
+            .any(|m| m.name == name && !matches!(m.mount, Mount::Pin(_)))
+    }
+
+    /// Camera `i` with the markers that stand still rendered once (outdoor settings, their rays
+    /// jittered by `seed`), when the camera stands still too: on the world or the cab, not the
+    /// dipper.
+    pub fn fixed_view(
+        &self,
+        i: usize,
+        state: &MachineState,
+        seed: u64,
+    ) -> anyhow::Result<Option<FixedCamera>> {
+        let camera = &self.cameras[i];
+        if matches!(camera.mount, Mount::Pin(_)) {
+            return Ok(None);
+        }
+        let fixed = self.placed(state, |m| !matches!(m.mount, Mount::Pin(_)));
+        FixedCamera::new(
+            &camera.model,
+            &self.camera_pose(i, state),
+            &fixed,
+            &Self::settings(i, seed),
+        )
+        .map(Some)
+        .with_context(|| format!("rendering camera {:?}", camera.name))
+    }
+
+    /// The outdoor settings of camera `i`, its sensor noise from `seed`. The cameras do not move
+    /// on the cab: the same background every frame. They send raw 8-bit frames, as a USB3 or
+    /// GigE measurement camera does: the preset's JPEG round trip (a compressed stream) would
+    /// cost 25 ms a camera and frame on this machine, more than the rest of a fixed camera's
+    /// frame, and the simulator could not keep its 15 Hz beside the estimator.
+    fn settings(i: usize, seed: u64) -> RenderSettings {
+        RenderSettings {
+            background_seed: Some(0x5eed_0000 + i as u64),
+            jpeg_quality: None,
+            ..RenderSettings::outdoor(seed)
         }
     }
 
@@ -148,11 +206,7 @@ impl SimScene {
             &camera.model,
             &self.camera_pose(i, state),
             scene,
-            // The cameras do not move on the cab: the same background every frame, new noise.
-            &RenderSettings {
-                background_seed: Some(0x5eed_0000 + i as u64),
-                ..RenderSettings::outdoor(seed)
-            },
+            &Self::settings(i, seed),
         )
         .with_context(|| format!("rendering camera {:?}", camera.name))?;
         Ok(rendered.image)

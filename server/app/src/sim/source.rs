@@ -1,7 +1,9 @@
 //! [`SimSource`]: the simulated excavator as a frame source. Frame `n` is the machine's state at
 //! `n / rate` s into its dig cycle, rendered by every site camera (in parallel) with the outdoor
 //! settings and a seed fixed by (seed, n, camera), and the potentiometer's reading with Gaussian
-//! noise of the site's `bucket.potentiometer_sigma`, also fixed by (seed, n). The images and the
+//! noise of the site's `bucket.potentiometer_sigma`, also fixed by (seed, n). The cameras stand
+//! still on the cab, so each renders what stands still once ([`FixedCamera`]) and each frame
+//! only the dipper's markers, with fresh sensor noise: fast enough for the demo's 15 Hz. The images and the
 //! reading are all the estimator gets; the truth comes beside them for tests and the recorder.
 
 use std::path::Path;
@@ -19,6 +21,7 @@ use super::motion::{
 use super::scene::SimScene;
 use crate::calibration_files::StickFile;
 use crate::site::{SiteConfig, WORLD};
+use digsight_vision::render::fixed_camera::FixedCamera;
 
 /// What really happened at a frame: for tests and the recorder, never for the estimator.
 #[derive(Debug, Clone, PartialEq)]
@@ -59,6 +62,8 @@ pub struct SimSource {
     reading_sigma: f64,
     stick_camera: usize,
     occlusions: Vec<crate::site::SimOcclusion>,
+    /// Each camera's view of what stands still, rendered once (`None`: the camera moves).
+    views: std::sync::Arc<Vec<Option<FixedCamera>>>,
 }
 
 impl SimSource {
@@ -94,6 +99,17 @@ impl SimSource {
                 );
             }
         }
+        // What stands still is the same in every frame; the state at 0 s places it.
+        let still = cycle.state(0.0);
+        let views = (0..parts.scene.cameras.len())
+            .into_par_iter()
+            .map(|i| {
+                parts
+                    .scene
+                    .fixed_view(i, &still, mix(seed, 0, 1 + i as u64))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()
+            .with_context(|| format!("{file}: the simulated cameras"))?;
         let start_epoch = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0.0, |d| d.as_secs_f64());
@@ -107,6 +123,7 @@ impl SimSource {
             reading_sigma: parts.reading_sigma,
             stick_camera: parts.stick_camera,
             occlusions: site.server.sim_occlusions.clone(),
+            views: std::sync::Arc::new(views),
         })
     }
 
@@ -151,13 +168,25 @@ impl SimSource {
                 .iter()
                 .any(|o| o.marker == name && (o.from_s..o.to_s).contains(&t))
         };
-        let scene = self.scene.scene(&state, hidden);
+        // A covered fixed marker changes what stands still: that frame is rendered whole.
+        let fixed_hidden = self
+            .occlusions
+            .iter()
+            .any(|o| (o.from_s..o.to_s).contains(&t) && self.scene.is_fixed(&o.marker));
+        let moving = self.scene.moving(&state, hidden);
         let images = (0..self.scene.cameras.len())
             .into_par_iter()
             .map(|i| {
-                self.scene
-                    .render(i, &state, &scene, mix(self.seed, n, 1 + i as u64))
-                    .map(Some)
+                let seed = mix(self.seed, n, 1 + i as u64);
+                match &self.views[i] {
+                    Some(view) if !fixed_hidden => view
+                        .image(&moving, seed)
+                        .with_context(|| format!("rendering camera {:?}", self.camera_names()[i])),
+                    _ => self
+                        .scene
+                        .render(i, &state, &self.scene.scene(&state, hidden), seed),
+                }
+                .map(Some)
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
         let reading = state.reading + self.reading_sigma * gaussian(mix(self.seed, n, 0));

@@ -10,13 +10,33 @@ use super::{RenderError, RenderSettings};
 /// Keeps the sensor noise's random stream apart from the clutter's for the same seed.
 const NOISE_STREAM: u64 = 0x7365_6e73_6f72_6e7a;
 
-pub(super) fn expose(
-    mut radiance: Vec<f32>,
+/// The sensor and the encoder on the light after the optics: the response curve, read and
+/// photon noise from the settings' seed (one stream, in pixel order), quantisation, JPEG.
+pub(super) fn sense(
+    linear: &[f32],
     width: usize,
     height: usize,
     s: &RenderSettings,
 ) -> Result<GrayImage, RenderError> {
-    illuminate(&mut radiance, width, s);
+    let mut rng = StdRng::seed_from_u64(s.seed ^ NOISE_STREAM);
+    let pixels: Vec<u8> = linear
+        .iter()
+        .map(|&lin| sense_pixel(lin, s, &mut rng))
+        .collect();
+    encode(pixels, width, height, s)
+}
+
+/// The light through the lens: uneven illumination, defocus and motion blur, on a buffer
+/// `width` × `height` whose first column is column `columns.0` of an image `columns.1` wide
+/// (the illumination depends on where across the image a column is).
+pub(super) fn optics(
+    mut radiance: Vec<f32>,
+    width: usize,
+    height: usize,
+    columns: (usize, usize),
+    s: &RenderSettings,
+) -> Vec<f32> {
+    illuminate(&mut radiance, width, columns, s);
     if s.defocus_sigma_px > 0.0 {
         gaussian_blur(&mut radiance, width, height, s.defocus_sigma_px);
     }
@@ -29,20 +49,125 @@ pub(super) fn expose(
             s.motion_blur_angle_rad,
         );
     }
-    let mut rng = StdRng::seed_from_u64(s.seed ^ NOISE_STREAM);
-    let noisy = s.read_noise > 0.0 || s.shot_noise > 0.0;
-    let pixels: Vec<u8> = radiance
-        .iter()
-        .map(|&lin| {
-            let mut v = 255.0 * (lin.clamp(0.0, 1.0) as f64).powf(1.0 / s.gamma);
-            if noisy {
-                let sigma = (s.read_noise.powi(2) + s.shot_noise.powi(2) * v).sqrt();
-                let z: f64 = StandardNormal.sample(&mut rng);
-                v += sigma * z;
-            }
-            v.round().clamp(0.0, 255.0) as u8
-        })
-        .collect();
+    radiance
+}
+
+/// How far (pixels) [`optics`] carries a pixel's light: the Gaussian kernel's radius and half the
+/// motion streak, with a pixel for the streak's bilinear reads.
+pub(super) fn optics_reach(s: &RenderSettings) -> usize {
+    let defocus = if s.defocus_sigma_px > 0.0 {
+        (3.0 * s.defocus_sigma_px).ceil() as usize
+    } else {
+        0
+    };
+    let motion = if s.motion_blur_px > 0.0 {
+        (0.5 * s.motion_blur_px).ceil() as usize + 1
+    } else {
+        0
+    };
+    defocus + motion
+}
+
+/// The sensor and the encoder on the light after the optics, with sensor noise drawn row by row
+/// from `seed` (rows in parallel, each its own small generator): the same noise, statistically,
+/// as [`sense`]'s single stream, at a fraction of the time on a 1280×960 frame — a fixed
+/// camera's frame is mostly this (`fixed_camera`).
+pub(super) fn expose_rows(
+    linear: &[f32],
+    width: usize,
+    height: usize,
+    s: &RenderSettings,
+    seed: u64,
+) -> Result<GrayImage, RenderError> {
+    use rand::RngCore;
+    use rand::rngs::SmallRng;
+    use rayon::prelude::*;
+    let mut pixels = vec![0u8; linear.len()];
+    let linear_response = s.gamma == 1.0;
+    let even_noise = s.shot_noise == 0.0;
+    if width > 0 {
+        pixels
+            .par_chunks_mut(width)
+            .zip(linear.par_chunks(width))
+            .enumerate()
+            .for_each(|(v, (out, row))| {
+                let mut rng = SmallRng::seed_from_u64(
+                    (seed ^ NOISE_STREAM)
+                        .wrapping_add((v as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)),
+                );
+                if linear_response && even_noise {
+                    // The usual measurement camera: no curve, noise of one σ, drawn four
+                    // pixels to a 64-bit number from the table of normal quantiles.
+                    let table = normal_quantiles();
+                    let sigma = s.read_noise as f32;
+                    for (out, row) in out.chunks_mut(4).zip(row.chunks(4)) {
+                        let bits = rng.next_u64();
+                        for (k, (o, &lin)) in out.iter_mut().zip(row).enumerate() {
+                            let z = table[(bits >> (16 * k)) as u16 as usize];
+                            let v = 255.0 * lin.clamp(0.0, 1.0) + sigma * z;
+                            // Rounds half up: `as` truncates the non-negative value.
+                            *o = (v + 0.5).clamp(0.0, 255.0) as u8;
+                        }
+                    }
+                } else {
+                    for (o, &lin) in out.iter_mut().zip(row) {
+                        *o = sense_pixel(lin, s, &mut rng);
+                    }
+                }
+            });
+    }
+    encode(pixels, width, height, s)
+}
+
+/// Bins of [`normal_quantiles`]: one per 16-bit index.
+const QUANTILE_BINS: usize = 1 << 16;
+
+/// The standard normal's quantiles at the middles of 65 536 bins of equal probability: a
+/// uniform 16-bit index gives a normal draw. Its variance is within 0.01 % of 1; the tails are
+/// cut at 4.3σ, beyond which one draw in 58 000 would fall, which no test of a detector
+/// or an edge fit can tell from the sensor's.
+fn normal_quantiles() -> &'static [f32] {
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let cdf = |z: f64| 0.5 * libm::erfc(-z / std::f64::consts::SQRT_2);
+        (0..QUANTILE_BINS)
+            .map(|i| {
+                let p = (i as f64 + 0.5) / QUANTILE_BINS as f64;
+                let (mut lo, mut hi) = (-6.0, 6.0);
+                for _ in 0..48 {
+                    let mid = 0.5 * (lo + hi);
+                    if cdf(mid) < p { lo = mid } else { hi = mid }
+                }
+                (0.5 * (lo + hi)) as f32
+            })
+            .collect()
+    })
+}
+
+/// One pixel's 8-bit value: the response curve, read and photon noise, quantisation.
+fn sense_pixel(lin: f32, s: &RenderSettings, rng: &mut impl rand::Rng) -> u8 {
+    let lin = lin.clamp(0.0, 1.0) as f64;
+    let mut v = 255.0
+        * if s.gamma == 1.0 {
+            lin
+        } else {
+            lin.powf(1.0 / s.gamma)
+        };
+    if s.read_noise > 0.0 || s.shot_noise > 0.0 {
+        let sigma = (s.read_noise.powi(2) + s.shot_noise.powi(2) * v).sqrt();
+        let z: f64 = StandardNormal.sample(rng);
+        v += sigma * z;
+    }
+    v.round().clamp(0.0, 255.0) as u8
+}
+
+/// The 8-bit image, through the JPEG encoder and back when the settings say so.
+fn encode(
+    pixels: Vec<u8>,
+    width: usize,
+    height: usize,
+    s: &RenderSettings,
+) -> Result<GrayImage, RenderError> {
     let image = GrayImage::from_raw(width as u32, height as u32, pixels)
         .ok_or_else(|| RenderError::Jpeg("image buffer has the wrong size".into()))?;
     match s.jpeg_quality {
@@ -52,13 +177,18 @@ pub(super) fn expose(
 }
 
 /// Irradiance falls off linearly across the image, as with a low sun from one side.
-fn illuminate(radiance: &mut [f32], width: usize, s: &RenderSettings) {
+fn illuminate(
+    radiance: &mut [f32],
+    width: usize,
+    (first, image_width): (usize, usize),
+    s: &RenderSettings,
+) {
     if s.illumination_gradient == 0.0 && s.exposure == 1.0 {
         return;
     }
-    let gains: Vec<f32> = (0..width)
+    let gains: Vec<f32> = (first..first + width)
         .map(|u| {
-            let t = u as f64 / width.max(1) as f64 - 0.5;
+            let t = u as f64 / image_width.max(1) as f64 - 0.5;
             (s.exposure * (1.0 + s.illumination_gradient * t)) as f32
         })
         .collect();

@@ -13,6 +13,7 @@
 pub mod analytic;
 mod background;
 mod effects;
+pub mod fixed_camera;
 pub mod placement;
 pub mod tamper;
 
@@ -245,32 +246,69 @@ pub fn render(
     scene: &Scene,
     settings: &RenderSettings,
 ) -> Result<Rendered, RenderError> {
-    settings.validate()?;
-    camera
-        .validate()
-        .map_err(|e| RenderError::Camera(e.to_string()))?;
-    let boards = scene
-        .markers
-        .iter()
-        .enumerate()
-        .map(|(index, m)| BoardRaster::new(camera, t_world_camera, m, settings, index))
-        .collect::<Result<Vec<_>, _>>()?;
-
     let (w, h) = (camera.width as usize, camera.height as usize);
-    let mut radiance = background::render(w, h, settings);
-    draw_boards(
-        camera,
-        &boards,
-        settings.supersampling,
-        settings.seed,
-        &mut radiance,
-        w,
-    );
-    let image = effects::expose(radiance, w, h, settings)?;
+    let lit = through_the_lens(camera, t_world_camera, &scene.markers, settings)?;
+    let image = effects::sense(&lit.optics, w, h, settings)?;
     Ok(Rendered {
         image,
         truth: truth(camera, t_world_camera, scene),
     })
+}
+
+/// A scene's light through the lens, and what went into it.
+struct Lit {
+    /// The background's light alone.
+    background: Vec<f32>,
+    rasters: Vec<BoardRaster>,
+    /// The whole picture after the optics (illumination, blur), before the sensor.
+    optics: Vec<f32>,
+}
+
+/// The background and the `markers`' plates (their rays jittered by the settings' seed), through
+/// the optics.
+fn through_the_lens(
+    camera: &CameraModel,
+    t_world_camera: &Isometry3<f64>,
+    markers: &[PlacedMarker],
+    settings: &RenderSettings,
+) -> Result<Lit, RenderError> {
+    settings.validate()?;
+    camera
+        .validate()
+        .map_err(|e| RenderError::Camera(e.to_string()))?;
+    let rasters = rasters(camera, t_world_camera, markers, settings, 0)?;
+    let (w, h) = (camera.width as usize, camera.height as usize);
+    let background = background::render(w, h, settings);
+    let mut radiance = background.clone();
+    draw_boards(
+        camera,
+        &rasters.iter().collect::<Vec<_>>(),
+        settings.supersampling,
+        settings.seed,
+        &mut radiance,
+        Window::whole(w, h),
+    );
+    let optics = effects::optics(radiance, w, h, (0, w), settings);
+    Ok(Lit {
+        background,
+        rasters,
+        optics,
+    })
+}
+
+/// The rasters of `markers`, the first of them marker `first` of the scene (for errors).
+fn rasters(
+    camera: &CameraModel,
+    t_world_camera: &Isometry3<f64>,
+    markers: &[PlacedMarker],
+    settings: &RenderSettings,
+    first: usize,
+) -> Result<Vec<BoardRaster>, RenderError> {
+    markers
+        .iter()
+        .enumerate()
+        .map(|(i, m)| BoardRaster::new(camera, t_world_camera, m, settings, first + i))
+        .collect()
 }
 
 /// What one board needs for ray casting, in the camera's terms.
@@ -330,8 +368,13 @@ impl BoardRaster {
         })
     }
 
-    /// Depth along the ray and reflectance where a camera ray (x, y, 1) meets the plate.
-    fn hit(&self, ray: &Vector3<f64>) -> Option<(f64, f64)> {
+    /// The pixels the plate can cover.
+    fn window(&self) -> Option<Window> {
+        self.bbox.map(|(u0, u1, v0, v1)| Window { u0, u1, v0, v1 })
+    }
+
+    /// Where a camera ray (x, y, 1) meets the plate.
+    fn hit(&self, ray: &Vector3<f64>) -> Option<Hit> {
         let d = self.r_marker_camera * ray;
         if d.z.abs() < 1e-12 {
             return None;
@@ -345,32 +388,73 @@ impl BoardRaster {
         if x.abs() > self.half_plate.0 || y.abs() > self.half_plate.1 {
             return None;
         }
+        let board = self as *const BoardRaster as usize;
         if !self.front_facing {
-            return Some((s, BACK_REFLECTANCE));
+            return Some(Hit {
+                depth: s,
+                reflectance: BACK_REFLECTANCE,
+                patch: (board, u32::MAX, 0, 0),
+            });
         }
-        Some((s, self.reflectance_at(x, y)))
+        let (reflectance, (tag, i, j)) = self.reflectance_at(x, y);
+        Some(Hit {
+            depth: s,
+            reflectance,
+            patch: (board, tag, i, j),
+        })
     }
 
-    fn reflectance_at(&self, x: f64, y: f64) -> f64 {
+    /// The reflectance at (x, y) on the plate, and the cell it is in: its tag's index and the
+    /// cell's column and row in that tag's grid (extended over the plate's margin).
+    fn reflectance_at(&self, x: f64, y: f64) -> (f64, (u32, i64, i64)) {
         let b = &self.board;
         let pitch = b.pitch();
-        let col = ((x / pitch) + (b.cols as f64 - 1.0) / 2.0).round();
-        let row = ((y / pitch) + (b.rows as f64 - 1.0) / 2.0).round();
+        let col = floor(x / pitch + b.cols as f64 / 2.0);
+        let row = floor(y / pitch + b.rows as f64 / 2.0);
         let col = col.clamp(0.0, b.cols as f64 - 1.0);
         let row = row.clamp(0.0, b.rows as f64 - 1.0);
         let cx = (col - (b.cols as f64 - 1.0) / 2.0) * pitch;
         let cy = (row - (b.rows as f64 - 1.0) / 2.0) * pitch;
         let bitmap = &self.bitmaps[row as usize * b.cols as usize + col as usize];
         let half = bitmap.width as f64 / 2.0;
-        let i = ((x - cx) / self.cell + half).floor();
-        let j = ((y - cy) / self.cell + half).floor();
+        let i = floor((x - cx) / self.cell + half);
+        let j = floor((y - cy) / self.cell + half);
         let inside = |v: f64| v >= 0.0 && v < bitmap.width as f64;
         let white = !(inside(i) && inside(j)) || bitmap.is_white(i as usize, j as usize);
+        let cell = (
+            (row as usize * b.cols as usize + col as usize) as u32,
+            i as i64,
+            j as i64,
+        );
         if white {
-            self.reflectance.1
+            (self.reflectance.1, cell)
         } else {
-            self.reflectance.0
+            (self.reflectance.0, cell)
         }
+    }
+}
+
+/// Where a ray meets a plate: its depth along the ray, the reflectance there, and the patch of
+/// the plate it is in (the board, and a cell of one of its tags' grids, or the board's back).
+/// Each patch is convex and of one reflectance, so a pixel whose four corners meet one patch,
+/// nearest, is covered by it wholly.
+#[derive(Debug, Clone, Copy)]
+struct Hit {
+    depth: f64,
+    reflectance: f64,
+    patch: (usize, u32, i64, i64),
+}
+
+/// ⌊x⌋ without the library call `f64::floor` is on a baseline x86-64 (no SSE4.1): the renderer
+/// takes four a ray. Exact for |x| < 2⁶³, which a cell index is.
+fn floor(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if !x.is_finite() {
+        x
+    } else if t > x {
+        t - 1.0
+    } else {
+        t
     }
 }
 
@@ -415,35 +499,74 @@ fn plate_bbox(
 /// no amount of blur removes; a random position within each stratum makes the coverage an unbiased
 /// estimate, and its small error is different from pixel to pixel, so it averages out along an
 /// edge.
+/// `radiance` holds `window` of the image (row-major, the window's width), the background's
+/// light there; the boards are drawn over it.
 fn draw_boards(
     camera: &CameraModel,
-    boards: &[BoardRaster],
+    boards: &[&BoardRaster],
     n: u32,
     seed: u64,
     radiance: &mut [f32],
-    width: usize,
+    window: Window,
 ) {
     let n = n as usize;
     let inv_n = 1.0 / n as f64;
     let inv_samples = 1.0 / (n * n) as f64;
     radiance
-        .par_chunks_mut(width)
+        .par_chunks_mut(window.width())
         .enumerate()
-        .for_each(|(v, row)| {
+        .for_each(|(row_index, row)| {
+            let v = window.v0 + row_index;
             let covering: Vec<&BoardRaster> = boards
                 .iter()
+                .copied()
                 .filter(|b| b.bbox.is_some_and(|(_, _, v0, v1)| v >= v0 && v < v1))
                 .collect();
             if covering.is_empty() {
                 return;
             }
-            for (u, value) in row.iter_mut().enumerate() {
-                let here: Vec<&BoardRaster> = covering
-                    .iter()
-                    .copied()
-                    .filter(|b| b.bbox.is_some_and(|(u0, u1, _, _)| u >= u0 && u < u1))
-                    .collect();
+            let mut here: Vec<&BoardRaster> = Vec::with_capacity(covering.len());
+            let mut before: Vec<&BoardRaster> = Vec::with_capacity(covering.len());
+            // The previous pixel's right corners (top, bottom), while the plates stay the same.
+            let mut left: Option<[Option<Hit>; 2]> = None;
+            for (column, value) in row.iter_mut().enumerate() {
+                let u = window.u0 + column;
+                here.clear();
+                here.extend(
+                    covering
+                        .iter()
+                        .copied()
+                        .filter(|b| b.bbox.is_some_and(|(u0, u1, _, _)| u >= u0 && u < u1)),
+                );
                 if here.is_empty() {
+                    left = None;
+                    continue;
+                }
+                let same_plates = here.len() == before.len()
+                    && here.iter().zip(&before).all(|(a, b)| std::ptr::eq(*a, *b));
+                if !same_plates {
+                    left = None;
+                    before.clone_from(&here);
+                }
+                let [top_left, bottom_left] = left.unwrap_or_else(|| {
+                    [
+                        corner_hit(camera, &here, u, v, false, false),
+                        corner_hit(camera, &here, u, v, false, true),
+                    ]
+                });
+                let right = [
+                    corner_hit(camera, &here, u, v, true, false),
+                    corner_hit(camera, &here, u, v, true, true),
+                ];
+                left = Some(right);
+                // Inside one cell (most of a plate's pixels) the rays would all agree.
+                let patch = top_left.map(|h| h.patch);
+                if patch.is_some()
+                    && [bottom_left, right[0], right[1]]
+                        .iter()
+                        .all(|h| h.map(|h| h.patch) == patch)
+                {
+                    *value = top_left.map_or(0.0, |h| h.reflectance) as f32;
                     continue;
                 }
                 let background = *value as f64;
@@ -455,7 +578,9 @@ fn draw_boards(
                         let dy = (i as f64 + jitter.next_unit()) * inv_n - 0.5;
                         let pixel = Point2::new(u as f64 + dx, v as f64 + dy);
                         sum += match camera.unproject(&pixel) {
-                            Ok(ray) => nearest_hit(&here, &ray).unwrap_or(background),
+                            Ok(ray) => {
+                                nearest_hit(&here, &ray).map_or(background, |h| h.reflectance)
+                            }
                             Err(_) => background,
                         };
                     }
@@ -463,6 +588,57 @@ fn draw_boards(
                 *value = (sum * inv_samples) as f32;
             }
         });
+}
+
+/// A rectangle of the image's pixels: columns [u0, u1), rows [v0, v1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Window {
+    u0: usize,
+    u1: usize,
+    v0: usize,
+    v1: usize,
+}
+
+impl Window {
+    fn whole(width: usize, height: usize) -> Self {
+        Window {
+            u0: 0,
+            u1: width,
+            v0: 0,
+            v1: height,
+        }
+    }
+
+    fn width(&self) -> usize {
+        self.u1 - self.u0
+    }
+
+    fn height(&self) -> usize {
+        self.v1 - self.v0
+    }
+
+    /// This window grown by `by` pixels on every side, within a `width` × `height` image.
+    fn grown(&self, by: usize, width: usize, height: usize) -> Self {
+        Window {
+            u0: self.u0.saturating_sub(by),
+            u1: (self.u1 + by).min(width),
+            v0: self.v0.saturating_sub(by),
+            v1: (self.v1 + by).min(height),
+        }
+    }
+
+    fn union(&self, other: &Window) -> Self {
+        Window {
+            u0: self.u0.min(other.u0),
+            u1: self.u1.max(other.u1),
+            v0: self.v0.min(other.v0),
+            v1: self.v1.max(other.v1),
+        }
+    }
+
+    fn overlaps(&self, other: &Window) -> bool {
+        self.u0 < other.u1 && other.u0 < self.u1 && self.v0 < other.v1 && other.v0 < self.v1
+    }
 }
 
 /// A small counter-based generator (SplitMix64) keyed by the pixel, so rows can be rendered in
@@ -484,12 +660,28 @@ impl PixelRng {
     }
 }
 
-fn nearest_hit(boards: &[&BoardRaster], ray: &Vector3<f64>) -> Option<f64> {
+fn nearest_hit(boards: &[&BoardRaster], ray: &Vector3<f64>) -> Option<Hit> {
     boards
         .iter()
         .filter_map(|b| b.hit(ray))
-        .min_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, r)| r)
+        .min_by(|a, b| a.depth.total_cmp(&b.depth))
+}
+
+/// The nearest plate a pixel's corner (u − ½ or u + ½ by `right`, v ± ½ by `bottom`) sees.
+fn corner_hit(
+    camera: &CameraModel,
+    boards: &[&BoardRaster],
+    u: usize,
+    v: usize,
+    right: bool,
+    bottom: bool,
+) -> Option<Hit> {
+    let offset = |far: bool| if far { 0.5 } else { -0.5 };
+    let corner = Point2::new(u as f64 + offset(right), v as f64 + offset(bottom));
+    camera
+        .unproject(&corner)
+        .ok()
+        .and_then(|ray| nearest_hit(boards, &ray))
 }
 
 fn truth(camera: &CameraModel, t_world_camera: &Isometry3<f64>, scene: &Scene) -> Vec<TruthTag> {
