@@ -4,6 +4,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use digsight_vision::render::analytic::{self, AnalyticSettings, Psf};
+use digsight_vision::render::fixed_camera::FixedCamera;
 use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{
@@ -14,9 +15,14 @@ use nalgebra::{Isometry3, Point3};
 use std::hint::black_box;
 
 fn scene() -> (CameraModel, Isometry3<f64>, Scene) {
+    scene_at(10.0)
+}
+
+/// The tag `distance` m ahead (along the world's y).
+fn scene_at(distance: f64) -> (CameraModel, Isometry3<f64>, Scene) {
     let camera = CameraModel::pinhole(1280, 960, 1731.0, 1731.0, 639.5, 479.5);
     let eye = Point3::new(0.0, 0.0, 2.5);
-    let centre = Point3::new(0.5, 10.0, 1.0);
+    let centre = Point3::new(0.05 * distance, distance, 1.0);
     let scene = Scene {
         markers: vec![PlacedMarker {
             board: MarkerBoard::single(TagFamily::Tag36h11, 10, 0.46),
@@ -109,6 +115,29 @@ fn detection(c: &mut Criterion) {
     c.bench_function("refine_corners/outdoor 10 m tag/pixel model", |b| {
         b.iter(|| refine_corners(black_box(&image), &camera, &detection, &pixel).unwrap())
     });
+    // Large tags' edges are thinned, then polished on every pixel (`thin_large_edges`): at 10 m
+    // (1 300 pixels an edge) and 5 m (2 800), against iterating on every pixel.
+    let every = RefineSettings {
+        thin_large_edges: false,
+        ..RefineSettings::default()
+    };
+    for distance in [10.0, 5.0] {
+        let (camera, pose, scene) = scene_at(distance);
+        let image = render(&camera, &pose, &scene, &RenderSettings::outdoor(7))
+            .unwrap()
+            .image;
+        let detection = detector.detect(&image).unwrap().remove(0);
+        for (name, settings) in [("thinned", &pixel), ("every pixel", &every)] {
+            c.bench_function(
+                &format!("refine_corners/outdoor {distance} m tag/pixel model, {name}"),
+                |b| {
+                    b.iter(|| {
+                        refine_corners(black_box(&image), &camera, &detection, settings).unwrap()
+                    })
+                },
+            );
+        }
+    }
     for sigma in [0.4, 2.0] {
         let settings = AnalyticSettings {
             psf: Psf::Gaussian { sigma_px: sigma },
@@ -137,6 +166,19 @@ fn detection(c: &mut Criterion) {
             b.iter(|| render(&camera, &pose, &scene, black_box(settings)).unwrap())
         });
     }
+    // The simulator's cameras (`render::fixed_camera`): the 10 m tag stands still and is
+    // rendered once; each frame draws a second tag, at 7 m, where it has moved to, and the
+    // sensor's noise and the JPEG round trip afresh.
+    let view = FixedCamera::new(&camera, &pose, &scene, &RenderSettings::outdoor(7)).unwrap();
+    let moving = Scene {
+        markers: vec![PlacedMarker {
+            board: MarkerBoard::single(TagFamily::Tag36h11, 11, 0.46),
+            pose: facing(Point3::new(-0.8, 7.0, 1.5), Point3::new(0.0, 0.0, 2.5)).unwrap(),
+        }],
+    };
+    group.bench_function("outdoor/fixed camera, one moving tag", |b| {
+        b.iter(|| view.image(black_box(&moving), 3).unwrap())
+    });
     group.finish();
 }
 

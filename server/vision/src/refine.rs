@@ -76,6 +76,12 @@ pub struct RefineSettings {
     /// 1.1× through a distorted lens, where each pixel's footprint is its own). `false` keeps
     /// the profile fit, for comparison.
     pub pixel_model: bool,
+    /// On an edge of more than `MAX_EDGE_PIXELS` pixels (a tag nearer than about 13 m in the
+    /// paper's camera: 1 300 an edge at 10 m), iterate the pixel model's fit on evenly spread bands of them and finish
+    /// it with two Gauss–Newton steps on all of them (`polish`): the whole edge's precision for
+    /// three passes over it instead of six or seven. `false` iterates on every pixel, for
+    /// comparison (`tests/corner_refinement.rs` holds the two within 1e-3 px).
+    pub thin_large_edges: bool,
 }
 
 impl Default for RefineSettings {
@@ -89,6 +95,7 @@ impl Default for RefineSettings {
             quiet_zone_cells: 1.0,
             quiet_zone_background: false,
             pixel_model: true,
+            thin_large_edges: true,
         }
     }
 }
@@ -907,7 +914,17 @@ fn fit_window(
             rows,
             last: std::cell::RefCell::new(None),
         };
-        return solve(&model, p, g, settings, outer, &frame);
+        return match settings
+            .thin_large_edges
+            .then(|| model.thinned(window.t_from))
+        {
+            Some(Some(thinned)) => {
+                let p = minimise(&thinned, p, settings)?;
+                let (p, h) = polish(&model, p)?;
+                conclude(&model, p, h, g, settings, outer, &frame)
+            }
+            _ => solve(&model, p, g, settings, outer, &frame),
+        };
     }
     let profiles = ((usable / PROFILE_SPACING_PX).round() as usize).clamp(4, MAX_PROFILES);
     let mut samples = Vec::new();
@@ -1070,12 +1087,23 @@ impl EdgeResiduals for ProfileFit<'_> {
 /// estimates its covariance.
 fn solve(
     model: &impl EdgeResiduals,
-    mut p: Params,
+    p: Params,
     g: &EdgeGeometry,
     settings: &RefineSettings,
     outer: bool,
     frame: &EdgeFrame,
 ) -> Result<WindowFit, &'static str> {
+    let p = minimise(model, p, settings)?;
+    let (h, _) = model.normal_equations(&p);
+    conclude(model, p, h, g, settings, outer, frame)
+}
+
+/// The Levenberg–Marquardt minimum of `model`'s cost from the initial guess `p`.
+fn minimise(
+    model: &impl EdgeResiduals,
+    mut p: Params,
+    settings: &RefineSettings,
+) -> Result<Params, &'static str> {
     // NaN levels (no samples on one side) fail this too.
     if (p[4] - p[2]).partial_cmp(&settings.min_contrast) != Some(std::cmp::Ordering::Greater) {
         return Err("no contrast across the edge");
@@ -1111,6 +1139,20 @@ fn solve(
             lambda *= 10.0;
         }
     }
+    Ok(p)
+}
+
+/// Checks the fit `p` of `model` and estimates its covariance from `h` (JᵀJ there) and the
+/// noise its residuals show.
+fn conclude(
+    model: &impl EdgeResiduals,
+    p: Params,
+    h: SMatrix<f64, NP, NP>,
+    g: &EdgeGeometry,
+    settings: &RefineSettings,
+    outer: bool,
+    frame: &EdgeFrame,
+) -> Result<WindowFit, &'static str> {
     let sigma = p[6].exp();
     let contrast = p[4] - p[2];
     if !p.iter().all(|v| v.is_finite()) {
@@ -1126,10 +1168,10 @@ fn solve(
         return Err("the fitted edge moved too far from the detector's");
     }
     // Gauss–Newton covariance of the parameters, with the noise the residuals show.
-    let (h, _) = model.normal_equations(&p);
     let n = model.len();
-    let noise = cost / (n as f64 - model.free() as f64);
     let residuals = model.residuals(&p);
+    let cost = sum_of_squares(&residuals);
+    let noise = cost / (n as f64 - model.free() as f64);
     let inflation = model.inflation(&residuals);
     let cov = h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
@@ -1309,8 +1351,10 @@ impl Window {
 /// t (perspective makes both change along the edge); and its footprint: the pixel's square, in
 /// ideal pixels, projected onto the edge's normal (the sum of two boxes, widths `wa`, `wb`) and
 /// its variance along the edge (px²).
+#[derive(Debug, Clone)]
 struct PixelSample {
     x: i32,
+    y: i32,
     tau: f64,
     t: f64,
     s: f64,
@@ -1322,9 +1366,69 @@ struct PixelSample {
     var_t: f64,
 }
 
-/// Image rows of the pixel samples: (y, first sample, one past the last), y increasing, each
-/// row's samples in increasing x.
+/// Runs of the pixel samples along image rows: (y, first sample, one past the last), each run's
+/// samples at consecutive x, the runs sorted by y and then x (a row holds several when the
+/// samples are thinned, `thin`).
 type Rows = Vec<(i32, usize, usize)>;
+
+/// The most pixels an edge's fit iterates on. A large tag's edge holds thousands (2 800 at 5 m
+/// in the paper's camera), each evaluated on every pass of the fit; beyond this many the fit
+/// first finds its minimum on a share of them (`thin`), then takes it to every pixel's in two
+/// Gauss–Newton steps (`polish`): three passes over all of them instead of six or seven, and the
+/// precision of all of them.
+const MAX_EDGE_PIXELS: usize = 700;
+/// Width (ideal pixels along the edge) of the bands across it that thinning keeps or drops.
+const THINNING_BAND_PX: f64 = 2.0;
+
+/// At most about [`MAX_EDGE_PIXELS`] of `samples`: every kth band across the edge,
+/// [`THINNING_BAND_PX`] wide, the bands spread over the whole edge so that its turn is measured
+/// on its full length. `None` when there are no more than that.
+fn thin(samples: &[PixelSample], t_from: f64) -> Option<Vec<PixelSample>> {
+    let k = samples.len().div_ceil(MAX_EDGE_PIXELS);
+    (k > 1).then(|| {
+        samples
+            .iter()
+            .filter(|p| (((p.t - t_from) / THINNING_BAND_PX).floor() as usize).is_multiple_of(k))
+            .cloned()
+            .collect()
+    })
+}
+
+/// The runs of `samples` (in row order, each row's in increasing x).
+fn runs(samples: &[PixelSample]) -> Rows {
+    let mut rows = Rows::new();
+    for (i, p) in samples.iter().enumerate() {
+        match rows.last_mut() {
+            Some((y, _, end)) if *y == p.y && samples[i - 1].x + 1 == p.x => *end = i + 1,
+            _ => rows.push((p.y, i, i + 1)),
+        }
+    }
+    rows
+}
+
+/// Two Gauss–Newton steps on every pixel from `p`, the minimum of the thinned edge's fit: that
+/// is within its noise (a few hundredths of a pixel) of the whole edge's, the first step leaves
+/// about the square of that and the second as little as the full fit's own stopping rule
+/// (`tests/corner_refinement.rs`: corners within 3e-4 px of iterating on every pixel, their σ
+/// within 0.3 %). Returns the parameters and JᵀJ at the second step's start, on which the
+/// covariance rests (it changes with the parameters only at second order).
+fn polish(
+    model: &PixelModel,
+    mut p: Params,
+) -> Result<(Params, SMatrix<f64, NP, NP>), &'static str> {
+    let mut h = SMatrix::zeros();
+    for _ in 0..2 {
+        let (at, grad) = model.normal_equations(&p);
+        h = at;
+        let step = h
+            .cholesky()
+            .ok_or("the edge fit is degenerate")?
+            .solve(&(-grad));
+        p += step;
+        model.bound(&mut p);
+    }
+    Ok((p, h))
+}
 
 /// Boundary points per ideal pixel of the window's outline, when mapping it to recorded pixels:
 /// distortion bends its sides by at most a few tenths of a pixel over a tag's edge, and the rows
@@ -1333,8 +1437,8 @@ const OUTLINE_STEP_PX: f64 = 2.0;
 
 /// The recorded pixels whose centres, in ideal pixels, lie in `window`: row by row, between
 /// where the window's outline (mapped to recorded pixels) crosses the row, each pixel mapped to
-/// ideal pixels and kept if it is in the window and on the image. Also returns how many pixel
-/// centres the window holds, on the image or not.
+/// ideal pixels and kept if it is in the window and on the image. Also returns their runs and
+/// how many pixel centres the window holds, on the image or not.
 fn pixel_samples(
     sampler: &Sampler,
     g: &EdgeGeometry,
@@ -1396,7 +1500,6 @@ fn pixel_samples(
     };
     let (w, h) = sampler.image.dimensions();
     let mut samples = Vec::new();
-    let mut rows = Rows::new();
     let mut expected = 0usize;
     for y in (y_min - 1.0).floor() as i32..=(y_max + 1.0).ceil() as i32 {
         let yf = y as f64;
@@ -1413,7 +1516,6 @@ fn pixel_samples(
         if x_min > x_max {
             continue;
         }
-        let start = samples.len();
         for x in (x_min - 1.0).floor() as i32..=(x_max + 1.0).ceil() as i32 {
             let recorded = Point2::new(x as f64, yf);
             let Some((ideal, to_ideal)) = map.to_ideal(&recorded) else {
@@ -1433,6 +1535,7 @@ fn pixel_samples(
             let (ta, tb) = footprint_widths(&to_ideal, &frame.along);
             samples.push(PixelSample {
                 x,
+                y,
                 tau: t / frame.length - 0.5,
                 t,
                 s,
@@ -1444,10 +1547,8 @@ fn pixel_samples(
                 var_t: (ta * ta + tb * tb) / 12.0,
             });
         }
-        if samples.len() > start {
-            rows.push((y, start, samples.len()));
-        }
     }
+    let rows = runs(&samples);
     Ok((samples, rows, expected))
 }
 
@@ -1517,6 +1618,19 @@ impl PixelKernel {
 }
 
 impl PixelModel {
+    /// The same edge on [`thin`]'s share of its pixels, if it has more than
+    /// [`MAX_EDGE_PIXELS`].
+    fn thinned(&self, t_from: f64) -> Option<PixelModel> {
+        let samples = thin(&self.samples, t_from)?;
+        Some(PixelModel {
+            rows: runs(&samples),
+            samples,
+            transitions: self.transitions.clone(),
+            outer: self.outer,
+            last: std::cell::RefCell::new(None),
+        })
+    }
+
     /// D(t) and dD/d(ln σ) at t along the edge, blurred along it by σ_t (`kernel`):
     /// Σ ±Φ((t − bₖ)/σ_t) over the inner ring's colour changes (`transitions`).
     fn inner_fraction(&self, t: f64, kernel: &PixelKernel) -> (f64, f64) {
@@ -1669,19 +1783,30 @@ impl EdgeResiduals for PixelModel {
     /// the corners' spread (`tests/corner_covariance.rs`, see `pixel_model`).
     fn inflation(&self, residuals: &[Residual]) -> f64 {
         let total = sum_of_squares(residuals);
-        // A row's samples hold consecutive x, so the pixel at x is found by offset.
-        let find = |k: usize, y: i32, x: i32| -> Option<usize> {
-            let &(yk, start, end) = self.rows.get(k)?;
-            let first = self.samples[start].x;
-            if yk != y || x < first {
-                return None;
-            }
-            let j = start + (x - first) as usize;
-            (j < end && self.samples[j].x == x).then_some(j)
+        // Runs hold consecutive x and are sorted by (y, first x): each row's runs are found
+        // by the row's offset from the first, and the pixel at x by its offset in its run.
+        let Some(&(y0, _, _)) = self.rows.first() else {
+            return 1.0;
+        };
+        let mut row_runs = vec![0usize; (self.rows[self.rows.len() - 1].0 - y0 + 2) as usize];
+        for &(y, _, _) in &self.rows {
+            row_runs[(y - y0 + 1) as usize] += 1;
+        }
+        for i in 1..row_runs.len() {
+            row_runs[i] += row_runs[i - 1];
+        }
+        let find = |y: i32, x: i32| -> Option<usize> {
+            let r = usize::try_from(y - y0).ok()?;
+            let (from, to) = (*row_runs.get(r)?, *row_runs.get(r + 1)?);
+            self.rows[from..to].iter().find_map(|&(_, start, end)| {
+                let first = self.samples[start].x;
+                let j = start + usize::try_from(x - first).ok()?;
+                (j < end && self.samples[j].x == x).then_some(j)
+            })
         };
         const L: i32 = INFLATION_LAGS;
         let mut sum = 0.0;
-        for (k, &(y, start, end)) in self.rows.iter().enumerate() {
+        for &(y, start, end) in &self.rows {
             for i in start..end {
                 let x = self.samples[i].x;
                 // Half of the neighbourhood: the other half is the same pairs the other way.
@@ -1690,7 +1815,7 @@ impl EdgeResiduals for PixelModel {
                         if dy == 0 && dx <= 0 {
                             continue;
                         }
-                        if let Some(j) = find(k + dy as usize, y + dy, x + dx) {
+                        if let Some(j) = find(y + dy, x + dx) {
                             sum += residuals[i].value * residuals[j].value;
                         }
                     }
@@ -1872,6 +1997,7 @@ mod tests {
         .iter()
         .map(|&(t, s, wa, wb)| PixelSample {
             x: 0,
+            y: 0,
             tau: t / 64.0 - 0.5,
             t,
             s,

@@ -41,6 +41,45 @@ fn refinement_removes_the_detectors_corner_bias() {
 }
 
 #[test]
+fn thinning_a_large_tags_edges_keeps_the_fit_of_every_pixel() {
+    // 2–5 m: 2 800–8 600 pixels an edge, thinned 4–13 times, then polished on all of them.
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let camera = paper_camera();
+    let every = RefineSettings {
+        thin_large_edges: false,
+        ..Default::default()
+    };
+    let (mut worst, mut worst_sd) = (0.0f64, 0.0f64);
+    for distance in [2.0, 3.5, 5.0] {
+        for yaw_deg in [0.0f64, 40.0] {
+            let scene = board_ahead(tag36h11(0, 0.46), distance, yaw_deg.to_radians());
+            for seed in 0..3 {
+                let r = render_ahead(&scene, &RenderSettings::outdoor(seed));
+                let d = &detector.detect(&r.image).unwrap()[0];
+                let thinned =
+                    refine_corners(&r.image, &camera, d, &RefineSettings::default()).unwrap();
+                let whole = refine_corners(&r.image, &camera, d, &every).unwrap();
+                for (a, b) in thinned.corners.iter().zip(&whole.corners) {
+                    worst = worst.max((a - b).norm());
+                }
+                for i in 0..8 {
+                    let ratio =
+                        (thinned.covariance[(i, i)] / whole.covariance[(i, i)]).sqrt() - 1.0;
+                    worst_sd = worst_sd.max(ratio.abs());
+                }
+            }
+        }
+    }
+    println!(
+        "thinned and polished against every pixel iterated: corners within {worst:.1e} px, \
+         their σ within {:.2} %",
+        100.0 * worst_sd
+    );
+    assert!(worst < 1e-3, "{worst} px");
+    assert!(worst_sd < 0.01, "σ differs by {:.2} %", 100.0 * worst_sd);
+}
+
+#[test]
 fn refinement_follows_lens_distortion() {
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     let camera = paper_camera().with_distortion(Distortion {
