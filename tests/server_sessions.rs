@@ -80,7 +80,10 @@ fn check_archive(path: &Path) -> Result<Vec<String>, String> {
 
 #[test]
 fn every_export_of_a_session_being_recorded_is_a_whole_archive() {
-    let server = start(&["--config", &sim_config(), "--rate", "30"]);
+    // 5 Hz: each export reads the session slowly (2 MB/s) while it grows, so a session that
+    // grows faster than about a fifth of that makes each export longer than the last (at 30 Hz
+    // the eight took over ten minutes). Appends every 0.2 s still meet every copy.
+    let server = start(&["--config", &sim_config(), "--rate", "5"]);
     wait_for_guided_fixes(server.addr, 3);
     let id = own_session(server.addr);
     let scratch = tempfile::tempdir().unwrap();

@@ -5,7 +5,8 @@
 use digsight_guidance::fix::{Fix, Reason, ReasonCode, ToothName};
 use digsight_network::{Frame, Loss, NodeId, Solution, SolveSettings, solve};
 use digsight_vision::{
-    CameraModel, Detection, Detector, RefineSettings, Tracker, TrackerStats, refine_detections,
+    CameraModel, Detection, Detector, FitMemory, RefineSettings, Tracker, TrackerStats,
+    refine_detections_from,
 };
 use image::GrayImage;
 use rayon::prelude::*;
@@ -75,6 +76,8 @@ pub struct Estimator {
     detectors: Vec<Detector>,
     /// One per camera, beside its detector: where its tags were, for the next frame's search.
     trackers: Vec<Tracker>,
+    /// One per camera: where its tags' edge fits ended, for the next frame's of a sequence.
+    fits: Vec<FitMemory>,
     /// The estimator's own threads. Why not rayon's global pool: the simulator renders on it,
     /// and a thread of a shared pool that waits for its part of a frame's refinement steals
     /// whatever else is queued — a whole camera's render — so a Fix waited for the next frame's
@@ -98,6 +101,7 @@ impl Estimator {
             .iter()
             .map(|_| Tracker::new(site.tracking.clone()))
             .collect::<Result<Vec<_>, _>>()?;
+        let fits = vec![FitMemory::default(); layout.cameras.len()];
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(std::thread::available_parallelism().map_or(2, |n| n.get()))
             .thread_name(|i| format!("estimator-{i}"))
@@ -126,6 +130,7 @@ impl Estimator {
             layout,
             detectors,
             trackers,
+            fits,
             pool,
             site,
             solve,
@@ -175,29 +180,36 @@ impl Estimator {
             .enabled
             .then_some(&self.site.refine.settings);
         let net = &self.layout.network;
-        let (detectors, trackers, cameras) = (
+        let (detectors, trackers, fits, cameras) = (
             &mut self.detectors,
             &mut self.trackers,
+            &mut self.fits,
             &self.layout.cameras,
         );
         self.pool.install(|| {
             detectors
                 .par_iter_mut()
                 .zip(trackers.par_iter_mut())
+                .zip(fits.par_iter_mut())
                 .zip(cameras.par_iter())
                 .zip(images.par_iter())
                 .map(
-                    |(((detector, tracker), (name, node)), image)| -> anyhow::Result<_> {
+                    |((((detector, tracker), fits), (name, node)), image)| -> anyhow::Result<_> {
                         let Some(image) = image else { return Ok(None) };
                         let model = net
                             .camera(*node)
                             .copied()
                             .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
-                        let detections = match time {
-                            Some(t) => tracker.detect(detector, image, t)?,
-                            None => detector.detect(image)?,
+                        // A frame on its own starts its fits from the image alone, so that it
+                        // gives the same corners whatever came before it.
+                        let mut alone = FitMemory::default();
+                        let (detections, fits) = match time {
+                            Some(t) => (tracker.detect(detector, image, t)?, fits),
+                            None => (detector.detect(image)?, &mut alone),
                         };
-                        Ok(Some(refine_camera(&model, name, image, detections, refine)))
+                        Ok(Some(refine_camera(
+                            &model, name, image, detections, refine, fits,
+                        )))
                     },
                 )
                 .collect()
@@ -212,6 +224,7 @@ impl Estimator {
     /// Forgets every tracked tag (a sequence starts again): the next frame is searched whole.
     pub fn reset_tracking(&mut self) {
         self.trackers.iter_mut().for_each(Tracker::reset);
+        self.fits.iter_mut().for_each(FitMemory::clear);
     }
 
     /// Detects and refines every camera's tags and gathers them into the network's frame; also
@@ -426,19 +439,20 @@ fn missing_status(
     parts.join("; ")
 }
 
-/// One camera's detections, refined (see `refine_detections` for what is kept), and a line for
-/// every tag not refined.
+/// One camera's detections, refined (see `refine_detections` for what is kept) from where
+/// `fits` says its tags' last fits ended, and a line for every tag not refined.
 fn refine_camera(
     model: &CameraModel,
     name: &str,
     image: &GrayImage,
     mut detections: Vec<Detection>,
     refine: Option<&RefineSettings>,
+    fits: &mut FitMemory,
 ) -> (Vec<Detection>, Vec<String>) {
     let Some(settings) = refine else {
         return (detections, Vec::new());
     };
-    let not_refined = refine_detections(image, model, &mut detections, settings)
+    let not_refined = refine_detections_from(image, model, &mut detections, settings, fits)
         .into_iter()
         .map(|n| {
             let fate = if n.dropped { "dropped" } else { "unrefined" };

@@ -9,7 +9,7 @@ use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{
     CameraModel, Detector, DetectorSettings, MarkerBoard, RefineSettings, TagFamily,
-    WhiteBlackDiff, refine_corners,
+    WhiteBlackDiff, refine_corners, refine_corners_from,
 };
 use nalgebra::{Isometry3, Point3};
 use std::hint::black_box;
@@ -137,6 +137,30 @@ fn detection(c: &mut Criterion) {
                 },
             );
         }
+        // The same frame, its fits started from the last frame's (a still tag, fresh noise):
+        // what a tracked sequence does (`RefineSettings::warm_start`).
+        let last = render(&camera, &pose, &scene, &RenderSettings::outdoor(8))
+            .unwrap()
+            .image;
+        let last_detection = detector.detect(&last).unwrap().remove(0);
+        let start = refine_corners(&last, &camera, &last_detection, &pixel)
+            .unwrap()
+            .start;
+        c.bench_function(
+            &format!("refine_corners/outdoor {distance} m tag/pixel model, from the last frame"),
+            |b| {
+                b.iter(|| {
+                    refine_corners_from(
+                        black_box(&image),
+                        &camera,
+                        &detection,
+                        &pixel,
+                        Some(&start),
+                    )
+                    .unwrap()
+                })
+            },
+        );
     }
     for sigma in [0.4, 2.0] {
         let settings = AnalyticSettings {

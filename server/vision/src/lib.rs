@@ -17,6 +17,7 @@ pub use detection::{Detection, Detector, DetectorError, DetectorSettings, WhiteB
 pub use family::{TagBitmap, TagFamily};
 pub use marker::{BoardTag, MarkerBoard, MarkerError};
 pub use refine::{
-    NotRefined, RefineError, RefineSettings, Refined, refine_corners, refine_detections,
+    FitMemory, FitStart, NotRefined, RefineError, RefineSettings, Refined, refine_corners,
+    refine_corners_from, refine_detections, refine_detections_from,
 };
 pub use tracking::{Region, Tracker, TrackerStats, TrackingSettings};

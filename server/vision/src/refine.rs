@@ -82,6 +82,11 @@ pub struct RefineSettings {
     /// three passes over it instead of six or seven. `false` iterates on every pixel, for
     /// comparison (`tests/corner_refinement.rs` holds the two within 1e-3 px).
     pub thin_large_edges: bool,
+    /// In a sequence of frames ([`refine_detections_from`], the live pipeline and `sim bench`),
+    /// start each tag's edge fits from where the same tag's ended in the last frame instead of
+    /// from the image alone: the same minimum (`tests/corner_refinement.rs` holds the two within
+    /// 1e-3 px) in fewer passes. `false` starts every frame afresh, for comparison.
+    pub warm_start: bool,
 }
 
 impl Default for RefineSettings {
@@ -96,6 +101,7 @@ impl Default for RefineSettings {
             quiet_zone_background: false,
             pixel_model: true,
             thin_large_edges: true,
+            warm_start: true,
         }
     }
 }
@@ -147,6 +153,9 @@ pub struct EdgeFit {
     pub misfit_asymmetric: f64,
     /// The standing error of the edge's position, σ in ideal pixels ([`standing_error_px`]).
     pub standing_px: f64,
+    /// Samples the fit evaluated the model at, over all its passes: its cost, which a good
+    /// start ([`RefineSettings::warm_start`]) and thinning cut.
+    pub evaluations: usize,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -164,6 +173,41 @@ pub struct Refined {
     /// static camera keeps it frame after frame, so averaging frames never shrinks it.
     pub standing_covariance: SMatrix<f64, 8, 8>,
     pub edges: [EdgeFit; 4],
+    /// Where the four edge fits ended: the next frame's refinement of the tag starts there
+    /// ([`refine_corners_from`]).
+    pub start: FitStart,
+}
+
+/// Where one tag's four edge fits ended, for [`refine_corners_from`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitStart {
+    edges: [EdgeStart; 4],
+}
+
+/// The last fits of one camera's tags, by family and id: what a sequence of frames
+/// ([`refine_detections_from`]) starts each tag's next fits from. A tag seen again then starts
+/// near its minimum, with its blur and levels known, and takes fewer passes (5–30 % fewer
+/// pixel evaluations, `tests/corner_refinement.rs`); the minimum is the same either way. Holds
+/// at most one entry a tag id.
+#[derive(Debug, Clone, Default)]
+pub struct FitMemory {
+    tags: std::collections::HashMap<(TagFamily, u32), FitStart>,
+}
+
+impl FitMemory {
+    /// Forgets every tag (a new sequence, or another camera pose).
+    pub fn clear(&mut self) {
+        self.tags.clear();
+    }
+
+    /// Tags remembered.
+    pub fn len(&self) -> usize {
+        self.tags.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.tags.is_empty()
+    }
 }
 
 /// A detection [`refine_detections`] did not refine, and what became of it.
@@ -190,10 +234,34 @@ pub fn refine_detections(
     detections: &mut Vec<Detection>,
     settings: &RefineSettings,
 ) -> Vec<NotRefined> {
+    refine_detections_from(
+        image,
+        camera,
+        detections,
+        settings,
+        &mut FitMemory::default(),
+    )
+}
+
+/// [`refine_detections`] for one frame of a sequence: each tag's fits start from where `memory`
+/// says the last ones ended, and `memory` is left holding this frame's.
+pub fn refine_detections_from(
+    image: &GrayImage,
+    camera: &CameraModel,
+    detections: &mut Vec<Detection>,
+    settings: &RefineSettings,
+    memory: &mut FitMemory,
+) -> Vec<NotRefined> {
     use rayon::prelude::*;
     let mut results = detections
         .par_iter()
-        .map(|d| refine_corners(image, camera, d, settings))
+        .map(|d| {
+            let start = settings
+                .warm_start
+                .then(|| memory.tags.get(&(d.family, d.id)))
+                .flatten();
+            refine_corners_from(image, camera, d, settings, start)
+        })
         .collect::<Vec<_>>()
         .into_iter();
     let mut not_refined = Vec::new();
@@ -202,9 +270,11 @@ pub fn refine_detections(
             d.corners = r.corners;
             d.corner_covariance = Some(r.covariance);
             d.corner_standing_covariance = Some(r.standing_covariance);
+            memory.tags.insert((d.family, d.id), r.start);
             true
         }
         Err(error) => {
+            memory.tags.remove(&(d.family, d.id));
             let dropped = matches!(error, RefineError::Edge { .. });
             not_refined.push(NotRefined {
                 family: d.family,
@@ -251,6 +321,18 @@ pub fn refine_corners(
     detection: &Detection,
     settings: &RefineSettings,
 ) -> Result<Refined, RefineError> {
+    refine_corners_from(image, camera, detection, settings, None)
+}
+
+/// [`refine_corners`] with each edge's fit started from `start`, where the same tag's ended in
+/// the last frame ([`Refined::start`]); without, from the image alone.
+pub fn refine_corners_from(
+    image: &GrayImage,
+    camera: &CameraModel,
+    detection: &Detection,
+    settings: &RefineSettings,
+    start: Option<&FitStart>,
+) -> Result<Refined, RefineError> {
     let family = detection.family;
     let quiet_zone_cells = settings.quiet_zone_cells;
     if !(quiet_zone_cells.is_finite() && quiet_zone_cells > 0.0) {
@@ -290,6 +372,7 @@ pub fn refine_corners(
         misfit_shape: 0.0,
         misfit_asymmetric: 0.0,
         standing_px: 0.0,
+        evaluations: 0,
     }; 4];
     let to_image = TagHomography::from_corners(&ideal).ok_or(RefineError::Edge {
         edge: 0,
@@ -298,7 +381,7 @@ pub fn refine_corners(
     // The four edges are independent fits: in parallel, so that a camera with one tag in view
     // still uses both cores (the first edge's error in order is the one reported, as before).
     use rayon::prelude::*;
-    let results: Vec<Result<(FittedEdge, EdgeFit), RefineError>> = (0..4usize)
+    let results: Vec<Result<WindowFit, RefineError>> = (0..4usize)
         .into_par_iter()
         .map(|k| {
             let (a, b) = (ideal[k], ideal[(k + 1) % 4]);
@@ -321,15 +404,20 @@ pub fn refine_corners(
                 cells,
                 quiet_zone_cells,
             };
-            fit_edge(&sampler, &geometry, settings)
+            fit_edge(&sampler, &geometry, settings, start.map(|s| &s.edges[k]))
                 .map_err(|reason| RefineError::Edge { edge: k, reason })
         })
         .collect();
+    let mut starts = Vec::with_capacity(4);
     for (k, result) in results.into_iter().enumerate() {
-        let (edge, fit) = result?;
-        fitted.push(edge);
-        edges[k] = fit;
+        let w = result?;
+        fitted.push(w.edge);
+        edges[k] = w.fit;
+        starts.push(w.start);
     }
+    let start = FitStart {
+        edges: [starts[0], starts[1], starts[2], starts[3]],
+    };
     let offsets: [Vector2<f64>; 4] = [0, 1, 2, 3].map(|k| fitted[k].offset);
     let corners = corners_from(&fitted, &offsets, camera)?;
     for (k, c) in corners.iter().enumerate() {
@@ -379,6 +467,7 @@ pub fn refine_corners(
         covariance,
         standing_covariance,
         edges,
+        start,
     })
 }
 
@@ -782,14 +871,6 @@ impl EdgeModel<'_> {
     fn pin(&self, h: &mut SMatrix<f64, NP, NP>, grad: &mut Params) {
         pin_background(self.outer, h, grad);
     }
-
-    fn cost(&self, samples: &[Sample], p: &Params) -> f64 {
-        let inner = self.inner_fractions(p[6].exp());
-        samples
-            .iter()
-            .map(|s| (self.eval(p, s, inner[s.profile]).0 - s.value).powi(2))
-            .sum()
-    }
 }
 
 /// [`EdgeModel::pin`]: without the outer step the background's parameters are pinned.
@@ -814,25 +895,26 @@ fn fit_edge(
     sampler: &Sampler,
     g: &EdgeGeometry,
     settings: &RefineSettings,
-) -> Result<(FittedEdge, EdgeFit), &'static str> {
+    start: Option<&EdgeStart>,
+) -> Result<WindowFit, &'static str> {
     let quiet_px = g.quiet_zone_cells * g.cell_across;
     if !settings.quiet_zone_background || quiet_px + MIN_PAST_QUIET_ZONE_PX > MAX_REACH_OUT_PX {
-        return fit_window(sampler, g, settings, false).map(|w| (w.edge, w.fit));
+        return fit_window(sampler, g, settings, false, start);
     }
-    match fit_window(sampler, g, settings, true) {
-        Ok(w) if !w.background_white => Ok((w.edge, w.fit)),
+    match fit_window(sampler, g, settings, true, start) {
+        Ok(w) if !w.background_white => Ok(w),
         Ok(w) => {
-            let (edge, fit) = fit_window(sampler, g, settings, false).map(|p| (p.edge, p.fit))?;
-            Ok((
-                edge,
-                EdgeFit {
+            let inside = fit_window(sampler, g, settings, false, start)?;
+            Ok(WindowFit {
+                fit: EdgeFit {
                     background_step: w.fit.background_step,
-                    ..fit
+                    ..inside.fit
                 },
-            ))
+                ..inside
+            })
         }
         // Without the step the fit is what it was before the background was modelled.
-        Err(_) => fit_window(sampler, g, settings, false).map(|w| (w.edge, w.fit)),
+        Err(_) => fit_window(sampler, g, settings, false, start),
     }
 }
 
@@ -846,6 +928,7 @@ struct WindowFit {
     fit: EdgeFit,
     /// The model had the background's step and found the background indistinguishable from white.
     background_white: bool,
+    start: EdgeStart,
 }
 
 /// Fits the edge model over one window: with `outer`, the quiet zone's outer step and the
@@ -857,6 +940,7 @@ fn fit_window(
     g: &EdgeGeometry,
     settings: &RefineSettings,
     outer: bool,
+    start: Option<&EdgeStart>,
 ) -> Result<WindowFit, &'static str> {
     let length = (g.b - g.a).norm();
     let along = (g.b - g.a) / length;
@@ -899,32 +983,33 @@ fn fit_window(
         if samples.len() < 40 || samples.len() * 20 < expected * 19 {
             return Err("the edge runs off the image");
         }
+        let model = PixelModel {
+            samples,
+            transitions: transitions(&g.inner_white, &g.inner_boundaries(&along)),
+            outer,
+            rows,
+            evaluated: std::cell::Cell::new(0),
+        };
+        let thinned = settings
+            .thin_large_edges
+            .then(|| model.thinned(window.t_from))
+            .flatten();
+        // From the last frame's fit if there is one; if a check refuses where that leads, from
+        // the samples, as for a tag seen for the first time.
+        if let Some(warm) = start.and_then(|s| s.guess(g, &frame, outer))
+            && let Ok(fit) = fit_pixels(&model, thinned.as_ref(), warm, g, settings, &frame)
+        {
+            return Ok(fit);
+        }
         let p = initial_guess(
-            &samples,
+            &model.samples,
             |s| (s.s, s.value),
             g.cell_across,
             reach_in,
             white_out,
             background_from,
         );
-        let model = PixelModel {
-            samples,
-            transitions: transitions(&g.inner_white, &g.inner_boundaries(&along)),
-            outer,
-            rows,
-            last: std::cell::RefCell::new(None),
-        };
-        return match settings
-            .thin_large_edges
-            .then(|| model.thinned(window.t_from))
-        {
-            Some(Some(thinned)) => {
-                let p = minimise(&thinned, p, settings)?;
-                let (p, h) = polish(&model, p)?;
-                conclude(&model, p, h, g, settings, outer, &frame)
-            }
-            _ => solve(&model, p, g, settings, outer, &frame),
-        };
+        return fit_pixels(&model, thinned.as_ref(), p, g, settings, &frame);
     }
     let profiles = ((usable / PROFILE_SPACING_PX).round() as usize).clamp(4, MAX_PROFILES);
     let mut samples = Vec::new();
@@ -978,6 +1063,7 @@ fn fit_window(
         &ProfileFit {
             model: &model,
             samples: &samples,
+            evaluated: std::cell::Cell::new(0),
         },
         p,
         g,
@@ -985,6 +1071,80 @@ fn fit_window(
         outer,
         &frame,
     )
+}
+
+/// The pixel model's fit of an edge from the guess `p`. An edge with a thinned share of its
+/// pixels (`thin`) is iterated on that share and polished on all of them; any other edge is
+/// iterated on every pixel.
+fn fit_pixels(
+    model: &PixelModel,
+    thinned: Option<&PixelModel>,
+    p: Params,
+    g: &EdgeGeometry,
+    settings: &RefineSettings,
+    frame: &EdgeFrame,
+) -> Result<WindowFit, &'static str> {
+    let outer = model.outer;
+    let Some(thinned) = thinned else {
+        return solve(model, p, g, settings, outer, frame);
+    };
+    let (p, _) = minimise(thinned, p, settings, false)?;
+    let (p, at) = polish(model, p)?;
+    let mut fit = conclude(model, p, &at, g, settings, outer, frame)?;
+    fit.fit.evaluations += thinned.evaluated();
+    Ok(fit)
+}
+
+/// Within this distance (ideal px) of its last position each end of the detector's edge counts
+/// as still: the detector's own corners jitter by 0.03–0.35 px between frames of a tag that has
+/// not moved (outdoor renders at 3.5 m), while the last fit's line is within its noise.
+const STILL_PX: f64 = 1.0;
+
+/// Where one edge's fit ended, to start the same edge's fit in the next frame from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct EdgeStart {
+    /// The detector's edge the fit was made across (ideal pixels).
+    a: Point2<f64>,
+    b: Point2<f64>,
+    /// The fitted edge at `a` and at `b`.
+    fitted: [Point2<f64>; 2],
+    p: Params,
+    outer: bool,
+}
+
+impl EdgeStart {
+    fn new(g: &EdgeGeometry, frame: &EdgeFrame, p: Params, outer: bool) -> Self {
+        EdgeStart {
+            a: g.a,
+            b: g.b,
+            fitted: [
+                g.a + (p[0] - 0.5 * p[1]) * frame.normal,
+                g.b + (p[0] + 0.5 * p[1]) * frame.normal,
+            ],
+            p,
+            outer,
+        }
+    }
+
+    /// The start of this frame's fit of the edge `g`: the last fit's levels and blur, and, if the
+    /// detector's edge has not moved, the last fitted line (a still tag's minimum moves only by
+    /// the noise); if it has, the last offsets from the detector's edge (its error on a tag
+    /// changes slowly). None for a fit of the other model (with or without the background).
+    fn guess(&self, g: &EdgeGeometry, frame: &EdgeFrame, outer: bool) -> Option<Params> {
+        if self.outer != outer {
+            return None;
+        }
+        let mut p = self.p;
+        if (self.a - g.a).norm() <= STILL_PX && (self.b - g.b).norm() <= STILL_PX {
+            let (s0, s1) = (
+                (self.fitted[0] - g.a).dot(&frame.normal),
+                (self.fitted[1] - g.b).dot(&frame.normal),
+            );
+            p[0] = 0.5 * (s0 + s1);
+            p[1] = s1 - s0;
+        }
+        Some(p)
+    }
 }
 
 /// The edge's directions in ideal pixels: `along` from `a` to `b`, `normal` outwards.
@@ -998,21 +1158,65 @@ struct EdgeFrame {
 /// profile fit and the pixel-direct one.
 trait EdgeResiduals {
     fn len(&self) -> usize;
-    /// Sum of squared residuals at `p`.
-    fn cost(&self, p: &Params) -> f64;
-    /// JᵀJ and Jᵀr at `p`, the background's parameters pinned when there is no outer step.
-    fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params);
+    /// Cost and normal equations at `p`, in one pass over the samples, with every sample's
+    /// residual and Jacobian row if `keep_rows` (what a conclusion from it needs).
+    fn evaluate(&self, p: &Params, keep_rows: bool) -> Evaluation;
+    /// Every sample's [`Residual`] at `p`, in the samples' order, from the evaluation `at` a
+    /// converged step away ([`Evaluation::residuals_at`]): what the covariance's correlation
+    /// and the misfit share.
+    fn residuals_near(&self, at: &Evaluation, p: &Params) -> Vec<Residual>;
+    /// Samples evaluated so far, over every pass.
+    fn evaluated(&self) -> usize;
     /// Parameters the fit estimates.
     fn free(&self) -> usize;
     /// [`correlation_inflation`] for the model's samples, from their `residuals`.
     fn inflation(&self, residuals: &[Residual]) -> f64;
     /// Moves a candidate back inside the model's domain; by default it has no bounds.
     fn bound(&self, _p: &mut Params) {}
-    /// Every sample's [`Residual`] at `p`, in the samples' order: one pass of the model, which
-    /// the covariance's correlation and the misfit share.
-    fn residuals(&self, p: &Params) -> Vec<Residual>;
     /// The sampling's sub-pixel phase ripple, for [`standing_error_px`].
     fn ripple(&self) -> Ripple;
+}
+
+/// One pass of a model over its samples at `p`: the sum of squared residuals, JᵀJ and Jᵀr (the
+/// background's parameters pinned when there is no outer step), and, for a model that is
+/// concluded on, every sample's residual and Jacobian row: the residuals a converged step away
+/// follow from them to second order ([`Evaluation::residuals_at`]), which saves a pass.
+struct Evaluation {
+    p: Params,
+    cost: f64,
+    h: SMatrix<f64, NP, NP>,
+    grad: Params,
+    rows: Vec<(f64, Params)>,
+}
+
+impl Evaluation {
+    fn new(p: &Params, rows: usize) -> Self {
+        Evaluation {
+            p: *p,
+            cost: 0.0,
+            h: SMatrix::zeros(),
+            grad: Params::zeros(),
+            rows: Vec::with_capacity(rows),
+        }
+    }
+
+    /// Every sample's [`Residual`] at `p`, from this evaluation's residuals and Jacobian rows
+    /// (r + J·(p − here)): the error is second order in the step, under 1e-6 grey levels for
+    /// the few 1e-4 px a converged fit or a polish leaves. `position` gives a sample's (s, τ).
+    fn residuals_at(&self, p: &Params, position: impl Fn(usize) -> (f64, f64)) -> Vec<Residual> {
+        let step = p - self.p;
+        self.rows
+            .iter()
+            .enumerate()
+            .map(|(i, (r, j))| {
+                let (s, tau) = position(i);
+                Residual {
+                    across: s - (p[0] + p[1] * tau),
+                    value: r + j.dot(&step),
+                }
+            })
+            .collect()
+    }
 }
 
 /// A sample's offset across the edge fitted at `p` (px, outwards) and its residual there
@@ -1035,6 +1239,7 @@ struct Ripple {
 struct ProfileFit<'a> {
     model: &'a EdgeModel<'a>,
     samples: &'a [Sample],
+    evaluated: std::cell::Cell<usize>,
 }
 
 impl EdgeResiduals for ProfileFit<'_> {
@@ -1046,32 +1251,31 @@ impl EdgeResiduals for ProfileFit<'_> {
         PROFILE_RIPPLE
     }
 
-    fn residuals(&self, p: &Params) -> Vec<Residual> {
-        let inner = self.model.inner_fractions(p[6].exp());
-        self.samples
-            .iter()
-            .map(|smp| Residual {
-                across: smp.s - (p[0] + p[1] * smp.tau),
-                value: self.model.eval(p, smp, inner[smp.profile]).0 - smp.value,
-            })
-            .collect()
+    fn evaluated(&self) -> usize {
+        self.evaluated.get()
     }
 
-    fn cost(&self, p: &Params) -> f64 {
-        self.model.cost(self.samples, p)
-    }
-
-    fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params) {
+    fn evaluate(&self, p: &Params, keep_rows: bool) -> Evaluation {
+        self.evaluated
+            .set(self.evaluated.get() + self.samples.len());
         let inner = self.model.inner_fractions(p[6].exp());
-        let mut h = SMatrix::<f64, NP, NP>::zeros();
-        let mut grad = Params::zeros();
+        let mut e = Evaluation::new(p, if keep_rows { self.samples.len() } else { 0 });
         for smp in self.samples {
             let (v, j) = self.model.eval(p, smp, inner[smp.profile]);
-            h += j * j.transpose();
-            grad += j * (v - smp.value);
+            let r = v - smp.value;
+            e.cost += r * r;
+            e.h += j * j.transpose();
+            e.grad += j * r;
+            if keep_rows {
+                e.rows.push((r, j));
+            }
         }
-        self.model.pin(&mut h, &mut grad);
-        (h, grad)
+        self.model.pin(&mut e.h, &mut e.grad);
+        e
+    }
+
+    fn residuals_near(&self, at: &Evaluation, p: &Params) -> Vec<Residual> {
+        at.residuals_at(p, |i| (self.samples[i].s, self.samples[i].tau))
     }
 
     fn free(&self) -> usize {
@@ -1093,61 +1297,75 @@ fn solve(
     outer: bool,
     frame: &EdgeFrame,
 ) -> Result<WindowFit, &'static str> {
-    let p = minimise(model, p, settings)?;
-    let (h, _) = model.normal_equations(&p);
-    conclude(model, p, h, g, settings, outer, frame)
+    let (p, at) = minimise(model, p, settings, true)?;
+    conclude(model, p, &at, g, settings, outer, frame)
 }
 
-/// The Levenberg–Marquardt minimum of `model`'s cost from the initial guess `p`.
+/// The offset steps (px) below which the fit has converged.
+const CONVERGED_PX: f64 = 1e-4;
+/// Damping at or below which a step is taken as Gauss–Newton's.
+const GAUSS_NEWTON_LAMBDA: f64 = 1e-3;
+
+fn converged(step: &Params) -> bool {
+    step[0].abs() < CONVERGED_PX && step[1].abs() < CONVERGED_PX
+}
+
+/// The Levenberg–Marquardt minimum of `model`'s cost from the initial guess `p`, and the last
+/// evaluation (with its rows if `keep_rows`): at the minimum, or one converged step before it. Why that step is taken without
+/// evaluating where it lands: an undamped step this small moves the cost and JᵀJ only at second
+/// order, and checking it was a whole pass over the samples, a sixth of a fit.
 fn minimise(
     model: &impl EdgeResiduals,
-    mut p: Params,
+    p: Params,
     settings: &RefineSettings,
-) -> Result<Params, &'static str> {
+    keep_rows: bool,
+) -> Result<(Params, Evaluation), &'static str> {
     // NaN levels (no samples on one side) fail this too.
     if (p[4] - p[2]).partial_cmp(&settings.min_contrast) != Some(std::cmp::Ordering::Greater) {
         return Err("no contrast across the edge");
     }
-    let mut cost = model.cost(&p);
-    let mut lambda = 1e-3;
-    'outer: for _ in 0..MAX_ITERATIONS {
-        let (h, grad) = model.normal_equations(&p);
+    let mut at = model.evaluate(&p, keep_rows);
+    let mut lambda = GAUSS_NEWTON_LAMBDA;
+    for _ in 0..MAX_ITERATIONS {
         loop {
             if lambda > 1e8 {
-                break 'outer;
+                return Ok((at.p, at));
             }
-            let mut damped = h;
+            let mut damped = at.h;
             for d in 0..NP {
-                damped[(d, d)] += lambda * h[(d, d)].max(1e-12);
+                damped[(d, d)] += lambda * at.h[(d, d)].max(1e-12);
             }
-            let Some(step) = damped.cholesky().map(|c| c.solve(&(-grad))) else {
+            let Some(step) = damped.cholesky().map(|c| c.solve(&(-at.grad))) else {
                 lambda *= 10.0;
                 continue;
             };
-            let mut candidate = p + step;
+            let mut candidate = at.p + step;
             model.bound(&mut candidate);
-            let new_cost = model.cost(&candidate);
-            if new_cost < cost {
-                p = candidate;
-                cost = new_cost;
+            if converged(&step) && lambda <= GAUSS_NEWTON_LAMBDA {
+                return Ok((candidate, at));
+            }
+            let next = model.evaluate(&candidate, keep_rows);
+            if next.cost < at.cost {
+                at = next;
                 lambda = (lambda * 0.3).max(1e-9);
-                if step[0].abs() < 1e-4 && step[1].abs() < 1e-4 {
-                    break 'outer;
+                if converged(&step) {
+                    return Ok((at.p, at));
                 }
                 break;
             }
             lambda *= 10.0;
         }
     }
-    Ok(p)
+    Ok((at.p, at))
 }
 
-/// Checks the fit `p` of `model` and estimates its covariance from `h` (JᵀJ there) and the
-/// noise its residuals show.
+/// Checks the fit `p` of `model` and estimates its covariance from the evaluation `at` (at `p`
+/// or a converged step from it): JᵀJ there, which differs from p's at second order, and the
+/// noise the residuals at `p` show.
 fn conclude(
     model: &impl EdgeResiduals,
     p: Params,
-    h: SMatrix<f64, NP, NP>,
+    at: &Evaluation,
     g: &EdgeGeometry,
     settings: &RefineSettings,
     outer: bool,
@@ -1169,11 +1387,13 @@ fn conclude(
     }
     // Gauss–Newton covariance of the parameters, with the noise the residuals show.
     let n = model.len();
-    let residuals = model.residuals(&p);
+    // At `p` itself: the misfit is coherent structure in the residuals, which a step's worth of
+    // parameters would add.
+    let residuals = model.residuals_near(at, &p);
     let cost = sum_of_squares(&residuals);
     let noise = cost / (n as f64 - model.free() as f64);
     let inflation = model.inflation(&residuals);
-    let cov = h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
+    let cov = at.h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
     let misfit = coherent_misfit(&residuals, p[6].exp());
     let standing_px = standing_error_px(&misfit, contrast, sigma, g.cell_across, model.ripple());
@@ -1211,8 +1431,10 @@ fn conclude(
             misfit_shape: misfit.odd,
             misfit_asymmetric: misfit.even,
             standing_px,
+            evaluations: model.evaluated(),
         },
         background_white,
+        start: EdgeStart::new(g, frame, p, outer),
     })
 }
 
@@ -1410,24 +1632,20 @@ fn runs(samples: &[PixelSample]) -> Rows {
 /// is within its noise (a few hundredths of a pixel) of the whole edge's, the first step leaves
 /// about the square of that and the second as little as the full fit's own stopping rule
 /// (`tests/corner_refinement.rs`: corners within 3e-4 px of iterating on every pixel, their σ
-/// within 0.3 %). Returns the parameters and JᵀJ at the second step's start, on which the
-/// covariance rests (it changes with the parameters only at second order).
-fn polish(
-    model: &PixelModel,
-    mut p: Params,
-) -> Result<(Params, SMatrix<f64, NP, NP>), &'static str> {
-    let mut h = SMatrix::zeros();
-    for _ in 0..2 {
-        let (at, grad) = model.normal_equations(&p);
-        h = at;
-        let step = h
-            .cholesky()
-            .ok_or("the edge fit is degenerate")?
-            .solve(&(-grad));
-        p += step;
-        model.bound(&mut p);
-    }
-    Ok((p, h))
+/// within 0.3 %). Returns the parameters and the evaluation at the second step's start, on
+/// whose JᵀJ the covariance rests (it changes with the parameters only at second order).
+fn polish(model: &PixelModel, p: Params) -> Result<(Params, Evaluation), &'static str> {
+    let gauss_newton = |at: &Evaluation| -> Result<Params, &'static str> {
+        let step =
+            at.h.cholesky()
+                .ok_or("the edge fit is degenerate")?
+                .solve(&(-at.grad));
+        let mut next = at.p + step;
+        model.bound(&mut next);
+        Ok(next)
+    };
+    let second = model.evaluate(&gauss_newton(&model.evaluate(&p, false))?, true);
+    Ok((gauss_newton(&second)?, second))
 }
 
 /// Boundary points per ideal pixel of the window's outline, when mapping it to recorded pixels:
@@ -1501,18 +1719,26 @@ fn pixel_samples(
     let (w, h) = sampler.image.dimensions();
     let mut samples = Vec::new();
     let mut expected = 0usize;
-    for y in (y_min - 1.0).floor() as i32..=(y_max + 1.0).ceil() as i32 {
-        let yf = y as f64;
-        let (mut x_min, mut x_max) = (f64::INFINITY, f64::NEG_INFINITY);
-        for (k, p) in outline.iter().enumerate() {
-            let q = &outline[(k + 1) % outline.len()];
-            // A short segment within a pixel of the row: its ends bound where the outline
-            // crosses the row, with some to spare.
-            if (p.y.min(q.y) - 1.0..=p.y.max(q.y) + 1.0).contains(&yf) {
-                x_min = x_min.min(p.x.min(q.x));
-                x_max = x_max.max(p.x.max(q.x));
-            }
+    // Each row's x range from the outline's segments within a pixel of it (their ends bound
+    // where the outline crosses the row, with some to spare): every segment put into the few
+    // rows it reaches, not every row scanning every segment.
+    let first_row = (y_min - 1.0).floor() as i32;
+    let last_row = (y_max + 1.0).ceil() as i32;
+    let mut spans = vec![(f64::INFINITY, f64::NEG_INFINITY); (last_row - first_row + 1) as usize];
+    for (k, p) in outline.iter().enumerate() {
+        let q = &outline[(k + 1) % outline.len()];
+        let (from, to) = (
+            (p.y.min(q.y) - 1.0).ceil() as i32,
+            (p.y.max(q.y) + 1.0).floor() as i32,
+        );
+        for y in from.max(first_row)..=to.min(last_row) {
+            let span = &mut spans[(y - first_row) as usize];
+            span.0 = span.0.min(p.x.min(q.x));
+            span.1 = span.1.max(p.x.max(q.x));
         }
+    }
+    for (y, &(x_min, x_max)) in (first_row..).zip(&spans) {
+        let yf = y as f64;
         if x_min > x_max {
             continue;
         }
@@ -1567,9 +1793,7 @@ struct PixelModel {
     transitions: Vec<(f64, f64)>,
     outer: bool,
     rows: Rows,
-    /// The normal equations of the last [`EdgeResiduals::cost`], and where: the LM loop asks
-    /// for them at the point it has just accepted, and the pass that found its cost made them.
-    last: std::cell::RefCell<Option<NormalEquations>>,
+    evaluated: std::cell::Cell<usize>,
 }
 
 /// The inner ring's colour changes along the edge, (boundary, +1 to white or −1 to black), from
@@ -1586,9 +1810,6 @@ fn transitions(white: &[bool], boundaries: &[f64]) -> Vec<(f64, f64)> {
     }
     out
 }
-
-/// Parameters, JᵀJ (pinned) and Jᵀr there.
-type NormalEquations = (Params, SMatrix<f64, NP, NP>, Params);
 
 /// What the pixel model takes once per σ and pixel footprint rather than at every pixel: the
 /// steps' kernel across the edge and the inner ring's blur along it, 1/σ_t and σ²/σ_t² with
@@ -1619,7 +1840,7 @@ impl PixelKernel {
 
 impl PixelModel {
     /// The same edge on [`thin`]'s share of its pixels, if it has more than
-    /// [`MAX_EDGE_PIXELS`].
+    /// [`MAX_EDGE_PIXELS`]; only iterated on, so its evaluations keep no rows.
     fn thinned(&self, t_from: f64) -> Option<PixelModel> {
         let samples = thin(&self.samples, t_from)?;
         Some(PixelModel {
@@ -1627,7 +1848,7 @@ impl PixelModel {
             samples,
             transitions: self.transitions.clone(),
             outer: self.outer,
-            last: std::cell::RefCell::new(None),
+            evaluated: std::cell::Cell::new(0),
         })
     }
 
@@ -1703,22 +1924,6 @@ impl PixelModel {
         ]);
         (value, jac)
     }
-
-    /// Cost, JᵀJ and Jᵀr at `p` in one pass (JᵀJ by its lower triangle, mirrored).
-    fn pass(&self, p: &Params) -> (f64, SMatrix<f64, NP, NP>, Params) {
-        let mut cost = 0.0;
-        let mut h = SMatrix::<f64, NP, NP>::zeros();
-        let mut grad = Params::zeros();
-        self.for_each(p, |smp, v, j| {
-            let r = v - smp.value;
-            cost += r * r;
-            h.syger(1.0, &j, &j, 1.0);
-            grad += j * r;
-        });
-        h.fill_upper_triangle_with_lower_triangle();
-        pin_background(self.outer, &mut h, &mut grad);
-        (cost, h, grad)
-    }
 }
 
 impl EdgeResiduals for PixelModel {
@@ -1730,15 +1935,31 @@ impl EdgeResiduals for PixelModel {
         PIXEL_RIPPLE
     }
 
-    fn residuals(&self, p: &Params) -> Vec<Residual> {
-        let mut out = Vec::with_capacity(self.samples.len());
-        self.for_each(p, |smp, v, _| {
-            out.push(Residual {
-                across: smp.s - (p[0] + p[1] * smp.tau),
-                value: v - smp.value,
-            })
+    fn evaluated(&self) -> usize {
+        self.evaluated.get()
+    }
+
+    /// JᵀJ by its lower triangle, mirrored.
+    fn evaluate(&self, p: &Params, keep_rows: bool) -> Evaluation {
+        self.evaluated
+            .set(self.evaluated.get() + self.samples.len());
+        let mut e = Evaluation::new(p, if keep_rows { self.samples.len() } else { 0 });
+        self.for_each(p, |smp, v, j| {
+            let r = v - smp.value;
+            e.cost += r * r;
+            e.h.syger(1.0, &j, &j, 1.0);
+            e.grad += j * r;
+            if keep_rows {
+                e.rows.push((r, j));
+            }
         });
-        out
+        e.h.fill_upper_triangle_with_lower_triangle();
+        pin_background(self.outer, &mut e.h, &mut e.grad);
+        e
+    }
+
+    fn residuals_near(&self, at: &Evaluation, p: &Params) -> Vec<Residual> {
+        at.residuals_at(p, |i| (self.samples[i].s, self.samples[i].tau))
     }
 
     /// σ no smaller than `PIXEL_MIN_SIGMA_PX`. Why: the pixels' own footprint is in the model,
@@ -1747,22 +1968,6 @@ impl EdgeResiduals for PixelModel {
     /// fraction of a percent of the unblurred one.
     fn bound(&self, p: &mut Params) {
         p[6] = p[6].max(PIXEL_MIN_SIGMA_PX.ln());
-    }
-
-    fn cost(&self, p: &Params) -> f64 {
-        let (cost, h, grad) = self.pass(p);
-        *self.last.borrow_mut() = Some((*p, h, grad));
-        cost
-    }
-
-    fn normal_equations(&self, p: &Params) -> (SMatrix<f64, NP, NP>, Params) {
-        if let Some((at, h, grad)) = *self.last.borrow()
-            && at == *p
-        {
-            return (h, grad);
-        }
-        let (_, h, grad) = self.pass(p);
-        (h, grad)
     }
 
     fn free(&self) -> usize {
@@ -2017,7 +2222,7 @@ mod tests {
             ),
             outer: true,
             rows: Rows::new(),
-            last: std::cell::RefCell::new(None),
+            evaluated: std::cell::Cell::new(0),
         };
         for sigma in [0.4f64, 1.7] {
             let p = Params::from([0.3, -0.2, 40.0, 3.0, 180.0, -5.0, sigma.ln(), 30.0, 4.0]);

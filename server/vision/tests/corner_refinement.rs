@@ -7,7 +7,8 @@ mod common;
 use common::*;
 use digsight_vision::render::{RenderSettings, render};
 use digsight_vision::{
-    Detector, DetectorSettings, Distortion, RefineError, RefineSettings, TagFamily, refine_corners,
+    Detector, DetectorSettings, Distortion, FitMemory, RefineError, RefineSettings, TagFamily,
+    refine_corners, refine_corners_from, refine_detections_from,
 };
 
 #[test]
@@ -77,6 +78,89 @@ fn thinning_a_large_tags_edges_keeps_the_fit_of_every_pixel() {
     );
     assert!(worst < 1e-3, "{worst} px");
     assert!(worst_sd < 0.01, "σ differs by {:.2} %", 100.0 * worst_sd);
+}
+
+#[test]
+fn fits_started_from_the_last_frame_reach_the_same_corners_for_less() {
+    // A sequence of five frames, fresh noise in each, the tag still or sliding 5 mm a frame
+    // (0.9 px at 10 m, 2.5 px at 3.5 m), each frame's fits started from the last frame's: against
+    // every pixel iterated from the image alone. 3.5 and 10 m are thinned, 16 m is not.
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let camera = paper_camera();
+    let every = RefineSettings {
+        thin_large_edges: false,
+        warm_start: false,
+        ..Default::default()
+    };
+    let afresh = RefineSettings {
+        warm_start: false,
+        ..Default::default()
+    };
+    let warm = RefineSettings::default();
+    let (mut worst, mut worst_sd) = (0.0f64, 0.0f64);
+    let cost = |r: &digsight_vision::Refined| r.edges.iter().map(|e| e.evaluations).sum::<usize>();
+    println!("distance  yaw  slide | evaluations from the last frame / afresh");
+    for distance in [3.5, 10.0, 16.0] {
+        for yaw_deg in [0.0f64, 40.0] {
+            for slide_mm in [0.0, 5.0] {
+                let mut start = None;
+                let (mut warm_cost, mut afresh_cost) = (0usize, 0usize);
+                for frame in 0..5u64 {
+                    let mut scene = board_ahead(tag36h11(0, 0.46), distance, yaw_deg.to_radians());
+                    scene.markers[0].pose.translation.vector.x += 1e-3 * slide_mm * frame as f64;
+                    let r = render_ahead(&scene, &RenderSettings::outdoor(frame));
+                    let d = &detector.detect(&r.image).unwrap()[0];
+                    let from_last =
+                        refine_corners_from(&r.image, &camera, d, &warm, start.as_ref()).unwrap();
+                    let whole = refine_corners(&r.image, &camera, d, &every).unwrap();
+                    if frame > 0 {
+                        warm_cost += cost(&from_last);
+                        afresh_cost +=
+                            cost(&refine_corners(&r.image, &camera, d, &afresh).unwrap());
+                    }
+                    for (a, b) in from_last.corners.iter().zip(&whole.corners) {
+                        worst = worst.max((a - b).norm());
+                    }
+                    for i in 0..8 {
+                        let ratio =
+                            (from_last.covariance[(i, i)] / whole.covariance[(i, i)]).sqrt() - 1.0;
+                        worst_sd = worst_sd.max(ratio.abs());
+                    }
+                    start = Some(from_last.start);
+                }
+                let ratio = warm_cost as f64 / afresh_cost as f64;
+                println!("{distance:6.1} m {yaw_deg:3.0}° {slide_mm:3.0} mm | {ratio:.2}");
+                // Counted, not timed: the same renders give the same counts on any machine.
+                // Measured 0.71–0.93 still and 0.83–0.95 sliding.
+                let limit = if slide_mm == 0.0 { 0.96 } else { 1.0 };
+                assert!(
+                    ratio < limit,
+                    "{distance} m {yaw_deg}° sliding {slide_mm} mm: {ratio:.2} of the cost"
+                );
+            }
+        }
+    }
+    println!(
+        "from the last frame against every pixel iterated: corners within {worst:.1e} px, their σ \
+         within {:.2} %",
+        100.0 * worst_sd
+    );
+    assert!(worst < 1e-3, "{worst} px");
+    // The standing error's misfit bins the residuals by 0.25 px across the edge, so corners a
+    // few 1e-4 px apart put a few pixels in other bins and move it by a few percent (2.9 %
+    // measured): both are the same fit, to within what the misfit can tell.
+    assert!(worst_sd < 0.05, "σ differs by {:.2} %", 100.0 * worst_sd);
+
+    // A camera's tags in sequence: the memory keeps each tag's last fits.
+    let scene = board_ahead(tag36h11(0, 0.46), 10.0, 0.0);
+    let mut memory = FitMemory::default();
+    for frame in 0..2 {
+        let r = render_ahead(&scene, &RenderSettings::outdoor(frame));
+        let mut found = detector.detect(&r.image).unwrap();
+        let failed = refine_detections_from(&r.image, &camera, &mut found, &warm, &mut memory);
+        assert!(failed.is_empty() && found[0].corner_covariance.is_some());
+        assert_eq!(memory.len(), 1);
+    }
 }
 
 #[test]
