@@ -187,11 +187,21 @@ fn a_udp_potentiometer_is_paired_with_the_frames() {
             with_teeth >= 2
         },
     );
+    // The four frames play at the site's 15 Hz, faster than ten readings arrive at 50 Hz: the
+    // reader is then asked until it has counted them, the sender still sending (a safety
+    // limit of 10 s, not a figure).
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    let input = loop {
+        let (_, status) = get(server.addr, "/api/status");
+        let v: serde_json::Value = serde_json::from_str(&status).unwrap();
+        let input = v["pipeline"]["potentiometer"].clone();
+        if input["readings"].as_u64().unwrap() > 10 || std::time::Instant::now() > deadline {
+            break input;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     sender.join().unwrap();
-    let (_, status) = get(server.addr, "/api/status");
-    let v: serde_json::Value = serde_json::from_str(&status).unwrap();
-    let input = &v["pipeline"]["potentiometer"];
     assert!(input["readings"].as_u64().unwrap() > 10, "{input}");
     assert!(input["last_skew_s"].as_f64().unwrap() < 0.1, "{input}");
 }
