@@ -158,6 +158,7 @@ fn a_udp_potentiometer_is_paired_with_the_frames() {
         site.to_str().unwrap(),
         "--source",
         &source,
+        "--loop",
         "--potentiometer",
         &spec,
     ]);
@@ -187,9 +188,9 @@ fn a_udp_potentiometer_is_paired_with_the_frames() {
             with_teeth >= 2
         },
     );
-    // The four frames play at the site's 15 Hz, faster than ten readings arrive at 50 Hz: the
-    // reader is then asked until it has counted them, the sender still sending (a safety
-    // limit of 10 s, not a figure).
+    // The four frames play at the site's 15 Hz, looped: once through is faster than ten
+    // readings arrive at 50 Hz, and the status counts them as frames are paired. It is asked
+    // until it has, the sender still sending (a safety limit of 10 s, not a figure).
     let deadline = std::time::Instant::now() + Duration::from_secs(10);
     let input = loop {
         let (_, status) = get(server.addr, "/api/status");
