@@ -41,6 +41,21 @@ fn refinement_removes_the_detectors_corner_bias() {
     }
 }
 
+/// How far two refinements of the same tag are apart: the largest corner distance (px) and the
+/// largest relative difference of a corner coordinate's σ.
+fn disagreement(a: &digsight_vision::Refined, b: &digsight_vision::Refined) -> (f64, f64) {
+    let corner = a
+        .corners
+        .iter()
+        .zip(&b.corners)
+        .map(|(p, q)| (p - q).norm())
+        .fold(0.0, f64::max);
+    let sd = (0..8)
+        .map(|i| ((a.covariance[(i, i)] / b.covariance[(i, i)]).sqrt() - 1.0).abs())
+        .fold(0.0, f64::max);
+    (corner, sd)
+}
+
 #[test]
 fn thinning_a_large_tags_edges_keeps_the_fit_of_every_pixel() {
     // 2–5 m: 2 800–8 600 pixels an edge, thinned 4–13 times, then polished on all of them.
@@ -60,14 +75,9 @@ fn thinning_a_large_tags_edges_keeps_the_fit_of_every_pixel() {
                 let thinned =
                     refine_corners(&r.image, &camera, d, &RefineSettings::default()).unwrap();
                 let whole = refine_corners(&r.image, &camera, d, &every).unwrap();
-                for (a, b) in thinned.corners.iter().zip(&whole.corners) {
-                    worst = worst.max((a - b).norm());
-                }
-                for i in 0..8 {
-                    let ratio =
-                        (thinned.covariance[(i, i)] / whole.covariance[(i, i)]).sqrt() - 1.0;
-                    worst_sd = worst_sd.max(ratio.abs());
-                }
+                let (corner, sd) = disagreement(&thinned, &whole);
+                worst = worst.max(corner);
+                worst_sd = worst_sd.max(sd);
             }
         }
     }
@@ -118,14 +128,9 @@ fn fits_started_from_the_last_frame_reach_the_same_corners_for_less() {
                         afresh_cost +=
                             cost(&refine_corners(&r.image, &camera, d, &afresh).unwrap());
                     }
-                    for (a, b) in from_last.corners.iter().zip(&whole.corners) {
-                        worst = worst.max((a - b).norm());
-                    }
-                    for i in 0..8 {
-                        let ratio =
-                            (from_last.covariance[(i, i)] / whole.covariance[(i, i)]).sqrt() - 1.0;
-                        worst_sd = worst_sd.max(ratio.abs());
-                    }
+                    let (corner, sd) = disagreement(&from_last, &whole);
+                    worst = worst.max(corner);
+                    worst_sd = worst_sd.max(sd);
                     start = Some(from_last.start);
                 }
                 let ratio = warm_cost as f64 / afresh_cost as f64;
