@@ -6,7 +6,7 @@ use digsight_guidance::fix::{Fix, Reason, ReasonCode, ToothName};
 use digsight_network::{Frame, Loss, NodeId, Solution, SolveSettings, solve};
 use digsight_vision::{
     CameraModel, Detection, Detector, FitMemory, RefineSettings, Tracker, TrackerStats,
-    refine_detections_from,
+    refine_detections, refine_detections_from,
 };
 use image::GrayImage;
 use rayon::prelude::*;
@@ -202,10 +202,9 @@ impl Estimator {
                             .ok_or_else(|| anyhow::anyhow!("camera node {name} without a model"))?;
                         // A frame on its own starts its fits from the image alone, so that it
                         // gives the same corners whatever came before it.
-                        let mut alone = FitMemory::default();
                         let (detections, fits) = match time {
-                            Some(t) => (tracker.detect(detector, image, t)?, fits),
-                            None => (detector.detect(image)?, &mut alone),
+                            Some(t) => (tracker.detect(detector, image, t)?, Some(fits)),
+                            None => (detector.detect(image)?, None),
                         };
                         Ok(Some(refine_camera(
                             &model, name, image, detections, refine, fits,
@@ -439,20 +438,24 @@ fn missing_status(
     parts.join("; ")
 }
 
-/// One camera's detections, refined (see `refine_detections` for what is kept) from where
-/// `fits` says its tags' last fits ended, and a line for every tag not refined.
+/// One camera's detections, refined (see `refine_detections` for what is kept), in a sequence
+/// from where `fits` says its tags' last fits ended, and a line for every tag not refined.
 fn refine_camera(
     model: &CameraModel,
     name: &str,
     image: &GrayImage,
     mut detections: Vec<Detection>,
     refine: Option<&RefineSettings>,
-    fits: &mut FitMemory,
+    fits: Option<&mut FitMemory>,
 ) -> (Vec<Detection>, Vec<String>) {
     let Some(settings) = refine else {
         return (detections, Vec::new());
     };
-    let not_refined = refine_detections_from(image, model, &mut detections, settings, fits)
+    let not_refined = match fits {
+        Some(fits) => refine_detections_from(image, model, &mut detections, settings, fits),
+        None => refine_detections(image, model, &mut detections, settings),
+    };
+    let not_refined = not_refined
         .into_iter()
         .map(|n| {
             let fate = if n.dropped { "dropped" } else { "unrefined" };

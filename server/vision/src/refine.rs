@@ -80,12 +80,13 @@ pub struct RefineSettings {
     /// paper's camera: 1 300 an edge at 10 m), iterate the pixel model's fit on evenly spread bands of them and finish
     /// it with two Gauss–Newton steps on all of them (`polish`): the whole edge's precision for
     /// three passes over it instead of six or seven. `false` iterates on every pixel, for
-    /// comparison (`tests/corner_refinement.rs` holds the two within 1e-3 px).
+    /// comparison (`tests/corner_refinement.rs` holds the two within 5e-4 px).
     pub thin_large_edges: bool,
     /// In a sequence of frames ([`refine_detections_from`], the live pipeline and `sim bench`),
     /// start each tag's edge fits from where the same tag's ended in the last frame instead of
-    /// from the image alone: the same minimum (`tests/corner_refinement.rs` holds the two within
-    /// 1e-3 px) in fewer passes. `false` starts every frame afresh, for comparison.
+    /// from the image alone: the same minimum (`tests/corner_refinement.rs` and, on the second
+    /// renderer, `tests/analytic_refinement.rs` hold the two within 5e-4 px) in fewer passes.
+    /// `false` starts every frame afresh, for comparison.
     pub warm_start: bool,
 }
 
@@ -184,11 +185,11 @@ pub struct FitStart {
     edges: [EdgeStart; 4],
 }
 
-/// The last fits of one camera's tags, by family and id: what a sequence of frames
+/// The fits of one camera's tags in the last frame, by family and id: what a sequence of frames
 /// ([`refine_detections_from`]) starts each tag's next fits from. A tag seen again then starts
 /// near its minimum, with its blur and levels known, and takes fewer passes (5–30 % fewer
 /// pixel evaluations, `tests/corner_refinement.rs`); the minimum is the same either way. Holds
-/// at most one entry a tag id.
+/// the tags refined in the last frame only.
 #[derive(Debug, Clone, Default)]
 pub struct FitMemory {
     tags: std::collections::HashMap<(TagFamily, u32), FitStart>,
@@ -265,6 +266,9 @@ pub fn refine_detections_from(
         .collect::<Vec<_>>()
         .into_iter();
     let mut not_refined = Vec::new();
+    // Only this frame's fits are kept: a tag out of view for a while comes back anywhere, in
+    // other light, and starts from its image as a new one does.
+    memory.tags.clear();
     detections.retain_mut(|d| match results.next().expect("one result a detection") {
         Ok(r) => {
             d.corners = r.corners;
@@ -274,7 +278,6 @@ pub fn refine_detections_from(
             true
         }
         Err(error) => {
-            memory.tags.remove(&(d.family, d.id));
             let dropped = matches!(error, RefineError::Edge { .. });
             not_refined.push(NotRefined {
                 family: d.family,
@@ -360,20 +363,6 @@ pub fn refine_corners_from(
         camera,
         gamma: settings.gamma,
     };
-    let mut fitted = Vec::with_capacity(4);
-    let mut edges = [EdgeFit {
-        sigma_px: 0.0,
-        contrast: 0.0,
-        residual_rms: 0.0,
-        samples: 0,
-        background_step: None,
-        background_modelled: false,
-        cell_px: 0.0,
-        misfit_shape: 0.0,
-        misfit_asymmetric: 0.0,
-        standing_px: 0.0,
-        evaluations: 0,
-    }; 4];
     let to_image = TagHomography::from_corners(&ideal).ok_or(RefineError::Edge {
         edge: 0,
         reason: "the detected quad is degenerate",
@@ -408,16 +397,12 @@ pub fn refine_corners_from(
                 .map_err(|reason| RefineError::Edge { edge: k, reason })
         })
         .collect();
-    let mut starts = Vec::with_capacity(4);
-    for (k, result) in results.into_iter().enumerate() {
-        let w = result?;
-        fitted.push(w.edge);
-        edges[k] = w.fit;
-        starts.push(w.start);
-    }
+    let windows = results.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let edges: [EdgeFit; 4] = std::array::from_fn(|k| windows[k].fit);
     let start = FitStart {
-        edges: [starts[0], starts[1], starts[2], starts[3]],
+        edges: std::array::from_fn(|k| windows[k].start),
     };
+    let fitted: Vec<FittedEdge> = windows.into_iter().map(|w| w.edge).collect();
     let offsets: [Vector2<f64>; 4] = [0, 1, 2, 3].map(|k| fitted[k].offset);
     let corners = corners_from(&fitted, &offsets, camera)?;
     for (k, c) in corners.iter().enumerate() {
@@ -865,15 +850,11 @@ impl EdgeModel<'_> {
             NP - BACKGROUND.len()
         }
     }
-
-    /// The normal equations' matrix with the pinned parameters made harmless: unit diagonal,
-    /// no coupling, so solving and inverting leave them where they are.
-    fn pin(&self, h: &mut SMatrix<f64, NP, NP>, grad: &mut Params) {
-        pin_background(self.outer, h, grad);
-    }
 }
 
-/// [`EdgeModel::pin`]: without the outer step the background's parameters are pinned.
+/// Without the outer step the background's parameters are pinned: the normal equations' matrix
+/// with them made harmless (unit diagonal, no coupling), so solving and inverting leave them
+/// where they are.
 fn pin_background(outer: bool, h: &mut SMatrix<f64, NP, NP>, grad: &mut Params) {
     if outer {
         return;
@@ -1161,10 +1142,6 @@ trait EdgeResiduals {
     /// Cost and normal equations at `p`, in one pass over the samples, with every sample's
     /// residual and Jacobian row if `keep_rows` (what a conclusion from it needs).
     fn evaluate(&self, p: &Params, keep_rows: bool) -> Evaluation;
-    /// Every sample's [`Residual`] at `p`, in the samples' order, from the evaluation `at` a
-    /// converged step away ([`Evaluation::residuals_at`]): what the covariance's correlation
-    /// and the misfit share.
-    fn residuals_near(&self, at: &Evaluation, p: &Params) -> Vec<Residual>;
     /// Samples evaluated so far, over every pass.
     fn evaluated(&self) -> usize;
     /// Parameters the fit estimates.
@@ -1186,34 +1163,59 @@ struct Evaluation {
     cost: f64,
     h: SMatrix<f64, NP, NP>,
     grad: Params,
-    rows: Vec<(f64, Params)>,
+    keep_rows: bool,
+    rows: Vec<Row>,
+}
+
+/// A sample's place (s across the detector's edge, τ along it), residual and Jacobian row.
+struct Row {
+    s: f64,
+    tau: f64,
+    r: f64,
+    j: Params,
 }
 
 impl Evaluation {
-    fn new(p: &Params, rows: usize) -> Self {
+    fn new(p: &Params, keep_rows: bool, samples: usize) -> Self {
         Evaluation {
             p: *p,
             cost: 0.0,
             h: SMatrix::zeros(),
             grad: Params::zeros(),
-            rows: Vec::with_capacity(rows),
+            keep_rows,
+            rows: Vec::with_capacity(if keep_rows { samples } else { 0 }),
         }
     }
 
-    /// Every sample's [`Residual`] at `p`, from this evaluation's residuals and Jacobian rows
-    /// (r + J·(p − here)): the error is second order in the step, under 1e-6 grey levels for
-    /// the few 1e-4 px a converged fit or a polish leaves. `position` gives a sample's (s, τ).
-    fn residuals_at(&self, p: &Params, position: impl Fn(usize) -> (f64, f64)) -> Vec<Residual> {
+    /// Adds the sample at (s, τ) whose residual is `r` and Jacobian row `j` (JᵀJ by its lower
+    /// triangle, mirrored in [`Evaluation::finish`]).
+    fn add(&mut self, s: f64, tau: f64, r: f64, j: &Params) {
+        self.cost += r * r;
+        self.h.syger(1.0, j, j, 1.0);
+        self.grad += j * r;
+        if self.keep_rows {
+            self.rows.push(Row { s, tau, r, j: *j });
+        }
+    }
+
+    /// JᵀJ made whole, and the background's parameters pinned without an `outer` step.
+    fn finish(mut self, outer: bool) -> Self {
+        self.h.fill_upper_triangle_with_lower_triangle();
+        pin_background(outer, &mut self.h, &mut self.grad);
+        self
+    }
+
+    /// Every sample's [`Residual`] at `p`, in the samples' order, from this evaluation's rows
+    /// (r + J·(p − here)): what the covariance's correlation and the misfit share. The error is
+    /// second order in the step, under 1e-6 grey levels for the few 1e-4 px a converged fit or
+    /// a polish leaves.
+    fn residuals_at(&self, p: &Params) -> Vec<Residual> {
         let step = p - self.p;
         self.rows
             .iter()
-            .enumerate()
-            .map(|(i, (r, j))| {
-                let (s, tau) = position(i);
-                Residual {
-                    across: s - (p[0] + p[1] * tau),
-                    value: r + j.dot(&step),
-                }
+            .map(|row| Residual {
+                across: row.s - (p[0] + p[1] * row.tau),
+                value: row.r + row.j.dot(&step),
             })
             .collect()
     }
@@ -1259,23 +1261,12 @@ impl EdgeResiduals for ProfileFit<'_> {
         self.evaluated
             .set(self.evaluated.get() + self.samples.len());
         let inner = self.model.inner_fractions(p[6].exp());
-        let mut e = Evaluation::new(p, if keep_rows { self.samples.len() } else { 0 });
+        let mut e = Evaluation::new(p, keep_rows, self.samples.len());
         for smp in self.samples {
             let (v, j) = self.model.eval(p, smp, inner[smp.profile]);
-            let r = v - smp.value;
-            e.cost += r * r;
-            e.h += j * j.transpose();
-            e.grad += j * r;
-            if keep_rows {
-                e.rows.push((r, j));
-            }
+            e.add(smp.s, smp.tau, v - smp.value, &j);
         }
-        self.model.pin(&mut e.h, &mut e.grad);
-        e
-    }
-
-    fn residuals_near(&self, at: &Evaluation, p: &Params) -> Vec<Residual> {
-        at.residuals_at(p, |i| (self.samples[i].s, self.samples[i].tau))
+        e.finish(self.model.outer)
     }
 
     fn free(&self) -> usize {
@@ -1389,7 +1380,7 @@ fn conclude(
     let n = model.len();
     // At `p` itself: the misfit is coherent structure in the residuals, which a step's worth of
     // parameters would add.
-    let residuals = model.residuals_near(at, &p);
+    let residuals = at.residuals_at(&p);
     let cost = sum_of_squares(&residuals);
     let noise = cost / (n as f64 - model.free() as f64);
     let inflation = model.inflation(&residuals);
@@ -1939,27 +1930,12 @@ impl EdgeResiduals for PixelModel {
         self.evaluated.get()
     }
 
-    /// JᵀJ by its lower triangle, mirrored.
     fn evaluate(&self, p: &Params, keep_rows: bool) -> Evaluation {
         self.evaluated
             .set(self.evaluated.get() + self.samples.len());
-        let mut e = Evaluation::new(p, if keep_rows { self.samples.len() } else { 0 });
-        self.for_each(p, |smp, v, j| {
-            let r = v - smp.value;
-            e.cost += r * r;
-            e.h.syger(1.0, &j, &j, 1.0);
-            e.grad += j * r;
-            if keep_rows {
-                e.rows.push((r, j));
-            }
-        });
-        e.h.fill_upper_triangle_with_lower_triangle();
-        pin_background(self.outer, &mut e.h, &mut e.grad);
-        e
-    }
-
-    fn residuals_near(&self, at: &Evaluation, p: &Params) -> Vec<Residual> {
-        at.residuals_at(p, |i| (self.samples[i].s, self.samples[i].tau))
+        let mut e = Evaluation::new(p, keep_rows, self.samples.len());
+        self.for_each(p, |smp, v, j| e.add(smp.s, smp.tau, v - smp.value, &j));
+        e.finish(self.outer)
     }
 
     /// σ no smaller than `PIXEL_MIN_SIGMA_PX`. Why: the pixels' own footprint is in the model,

@@ -12,7 +12,9 @@ mod common;
 use analytic_common::*;
 use common::*;
 use digsight_vision::render::analytic::{self, AnalyticSettings, Psf};
-use digsight_vision::{Detector, DetectorSettings, RefineSettings, TagFamily, refine_corners};
+use digsight_vision::{
+    Detector, DetectorSettings, RefineSettings, TagFamily, refine_corners, refine_corners_from,
+};
 use nalgebra::Vector2;
 
 #[test]
@@ -182,4 +184,71 @@ fn refinement_bias_and_rms_on_analytic_renders() {
             );
         }
     }
+}
+
+#[test]
+fn fits_started_from_the_last_frame_agree_on_analytic_renders() {
+    // The warm start (`RefineSettings::warm_start`) on the second renderer: a sequence of four
+    // frames, fresh noise in each, the tag still or sliding 5 mm a frame, each frame's fits
+    // started from the last frame's, against every pixel iterated from the image alone. 3.5 m
+    // is thinned, 10 m is not; the disk PSF is a shape the edge model does not assume.
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let camera = paper_camera();
+    let cold = RefineSettings {
+        thin_large_edges: false,
+        warm_start: false,
+        ..Default::default()
+    };
+    let (mut worst, mut worst_sd, mut warm_cost, mut cold_cost) = (0.0f64, 0.0f64, 0usize, 0usize);
+    let cost = |r: &digsight_vision::Refined| r.edges.iter().map(|e| e.evaluations).sum::<usize>();
+    for (distance, psf) in [
+        (3.5, Psf::Gaussian { sigma_px: 0.8 }),
+        (10.0, Psf::Disk { radius_px: 1.5 }),
+    ] {
+        for slide_mm in [0.0, 5.0] {
+            let mut start = None;
+            for frame in 0..4u64 {
+                let mut scene = board_ahead(tag36h11(0, 0.46), distance, 0.5);
+                scene.markers[0].pose.translation.vector.x += 1e-3 * slide_mm * frame as f64;
+                let settings = AnalyticSettings {
+                    psf,
+                    noise_grey_levels: 2.0,
+                    seed: frame,
+                    ..AnalyticSettings::default()
+                };
+                let r = analytic::render(&camera, &camera_pose(), &scene, &settings).unwrap();
+                let d = &detector.detect(&r.image).unwrap()[0];
+                let warm = refine_corners_from(
+                    &r.image,
+                    &camera,
+                    d,
+                    &RefineSettings::default(),
+                    start.as_ref(),
+                )
+                .unwrap();
+                let whole = refine_corners(&r.image, &camera, d, &cold).unwrap();
+                let (corner, sd) = disagreement(&warm, &whole);
+                worst = worst.max(corner);
+                worst_sd = worst_sd.max(sd);
+                if frame > 0 {
+                    warm_cost += cost(&warm);
+                    let afresh = refine_corners(&r.image, &camera, d, &RefineSettings::default());
+                    cold_cost += cost(&afresh.unwrap());
+                }
+                start = Some(warm.start);
+            }
+        }
+    }
+    let ratio = warm_cost as f64 / cold_cost as f64;
+    println!(
+        "analytic renders, from the last frame against every pixel from the image: corners \
+         within {worst:.1e} px, σ within {:.2} %, {ratio:.2} of the evaluations of a fit from \
+         the image",
+        100.0 * worst_sd
+    );
+    // Measured 2.4e-5 px, 0.03 % and 0.94 (counted, not timed: the same on any machine). The
+    // corner bound is the fits' own stopping rule (1e-4 px an offset, two edges a corner).
+    assert!(worst < 3e-4, "{worst} px");
+    assert!(worst_sd < 0.01, "σ differs by {:.2} %", 100.0 * worst_sd);
+    assert!(ratio < 0.98, "{ratio:.2} of the cost");
 }

@@ -41,21 +41,6 @@ fn refinement_removes_the_detectors_corner_bias() {
     }
 }
 
-/// How far two refinements of the same tag are apart: the largest corner distance (px) and the
-/// largest relative difference of a corner coordinate's σ.
-fn disagreement(a: &digsight_vision::Refined, b: &digsight_vision::Refined) -> (f64, f64) {
-    let corner = a
-        .corners
-        .iter()
-        .zip(&b.corners)
-        .map(|(p, q)| (p - q).norm())
-        .fold(0.0, f64::max);
-    let sd = (0..8)
-        .map(|i| ((a.covariance[(i, i)] / b.covariance[(i, i)]).sqrt() - 1.0).abs())
-        .fold(0.0, f64::max);
-    (corner, sd)
-}
-
 #[test]
 fn thinning_a_large_tags_edges_keeps_the_fit_of_every_pixel() {
     // 2–5 m: 2 800–8 600 pixels an edge, thinned 4–13 times, then polished on all of them.
@@ -86,7 +71,8 @@ fn thinning_a_large_tags_edges_keeps_the_fit_of_every_pixel() {
          their σ within {:.2} %",
         100.0 * worst_sd
     );
-    assert!(worst < 1e-3, "{worst} px");
+    // Measured 2.8e-4 px on these renders.
+    assert!(worst < 5e-4, "{worst} px");
     assert!(worst_sd < 0.01, "σ differs by {:.2} %", 100.0 * worst_sd);
 }
 
@@ -150,13 +136,15 @@ fn fits_started_from_the_last_frame_reach_the_same_corners_for_less() {
          within {:.2} %",
         100.0 * worst_sd
     );
-    assert!(worst < 1e-3, "{worst} px");
+    // Measured 2.8e-4 px on these renders.
+    assert!(worst < 5e-4, "{worst} px");
     // The standing error's misfit bins the residuals by 0.25 px across the edge, so corners a
     // few 1e-4 px apart put a few pixels in other bins and move it by a few percent (2.9 %
     // measured): both are the same fit, to within what the misfit can tell.
     assert!(worst_sd < 0.05, "σ differs by {:.2} %", 100.0 * worst_sd);
 
-    // A camera's tags in sequence: the memory keeps each tag's last fits.
+    // A camera's tags in sequence: the memory holds each tag's fits of the last frame, and
+    // forgets a tag that frame did not see (it starts from its image when it is back).
     let scene = board_ahead(tag36h11(0, 0.46), 10.0, 0.0);
     let mut memory = FitMemory::default();
     for frame in 0..2 {
@@ -166,6 +154,9 @@ fn fits_started_from_the_last_frame_reach_the_same_corners_for_less() {
         assert!(failed.is_empty() && found[0].corner_covariance.is_some());
         assert_eq!(memory.len(), 1);
     }
+    let r = render_ahead(&scene, &RenderSettings::outdoor(2));
+    let failed = refine_detections_from(&r.image, &camera, &mut Vec::new(), &warm, &mut memory);
+    assert!(failed.is_empty() && memory.is_empty());
 }
 
 #[test]

@@ -135,3 +135,18 @@ pub fn corner_stats_with(
         bias: bias2.sqrt(),
     }
 }
+
+/// How far two refinements of the same tag are apart: the largest corner distance (px) and the
+/// largest relative difference of a corner coordinate's σ.
+pub fn disagreement(a: &digsight_vision::Refined, b: &digsight_vision::Refined) -> (f64, f64) {
+    let corner = a
+        .corners
+        .iter()
+        .zip(&b.corners)
+        .map(|(p, q)| (p - q).norm())
+        .fold(0.0, f64::max);
+    let sd = (0..8)
+        .map(|i| ((a.covariance[(i, i)] / b.covariance[(i, i)]).sqrt() - 1.0).abs())
+        .fold(0.0, f64::max);
+    (corner, sd)
+}
