@@ -7,9 +7,11 @@ pub mod family;
 pub mod image_io;
 pub mod marker;
 pub mod noise;
+pub(crate) mod normal;
 pub(crate) mod pixel_footprint;
 pub mod refine;
 pub mod render;
+pub(crate) mod step_table;
 pub mod tracking;
 
 pub use camera::{CameraError, CameraModel, Distortion, Intrinsics, Projection};

@@ -11,13 +11,7 @@
 use nalgebra::{Matrix2, Point2, Vector2};
 
 use crate::camera::CameraModel;
-use crate::refine::normal_cdf_pdf;
-
-/// Beyond this many σ outside a step's footprint the step is 0 or 1 to within Φ(−6) ≈ 1e-9
-/// (a ten-millionth of a grey level, below the error of the Φ approximation itself), and is not
-/// computed: most pixels of a window are that far from at least one of the model's three steps,
-/// which is where the pixel model saves much of its time.
-const CUTOFF_SIGMAS: f64 = 6.0;
+use crate::normal::{CUTOFF_SIGMAS, normal_cdf_pdf};
 
 /// From this ratio of σ² to the footprint's a² + b² on, the footprint is taken by its first two
 /// even cumulants (variance (a² + b²)/12 added to σ², fourth cumulant −(a⁴ + b⁴)/120 as the
@@ -30,17 +24,6 @@ const EXPANSION_RATIO: f64 = 1.0;
 /// b → 0 (an edge along a pixel row), while the next term of the expansion is under
 /// b⁴/1920·|F''''| ≤ 7e-7·σ/a of the contrast.
 const NARROW_BOX_SIGMAS: f64 = 0.2;
-
-/// [`normal_cdf_pdf`] with the far tails (|z| > `CUTOFF_SIGMAS`) taken as exactly 0 and 1.
-pub(crate) fn normal_cdf_pdf_cut(z: f64) -> (f64, f64) {
-    if z > CUTOFF_SIGMAS {
-        (1.0, 0.0)
-    } else if z < -CUTOFF_SIGMAS {
-        (0.0, 0.0)
-    } else {
-        normal_cdf_pdf(z)
-    }
-}
 
 /// A blurred unit step as a pixel records it: Φ((x + U)/σ) averaged over U = A + B, A and B
 /// uniform of widths `a` and `b` — the pixel's unit square projected onto the step's normal (a
@@ -131,6 +114,28 @@ impl StepKernel {
             widths,
             reach,
             form,
+        }
+    }
+
+    /// Beyond this |x| the step is 0 or 1.
+    pub(crate) fn reach(&self) -> f64 {
+        self.reach
+    }
+
+    /// A bound on |d⁴F/dx⁴|: Φ's own at σ or σₑ (|φ‴| ≤ 0.56, with room for the Edgeworth
+    /// term), and for the boxes the difference of φ's derivatives at their ends (|φ″| ≤ 0.4,
+    /// |φ′| ≤ 0.242) over the boxes' widths. What a table of F needs to choose its spacing
+    /// ([`crate::step_table::StepTable`]).
+    pub(crate) fn fourth_derivative_bound(&self) -> f64 {
+        match self.form {
+            Form::Plain { inv_sigma } => inv_sigma.powi(4),
+            Form::Expanded { inv_sigma_e, .. } => inv_sigma_e.powi(4),
+            // (φ″(z₊) − φ″(z₋))/(aσ³).
+            Form::Narrow {
+                inv_sigma, inv_a, ..
+            } => 0.8 * inv_a * inv_sigma.powi(3),
+            // Σ ±φ′(zₖ)/(abσ²) over the four ends, and k = σ/(ab).
+            Form::Exact { inv_sigma, k, .. } => k * inv_sigma.powi(3),
         }
     }
 

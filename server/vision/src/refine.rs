@@ -24,7 +24,9 @@ use serde::{Deserialize, Serialize};
 use crate::camera::CameraModel;
 use crate::detection::Detection;
 use crate::family::{TagBitmap, TagFamily};
-use crate::pixel_footprint::{RecordedToIdeal, StepKernel, footprint_widths, normal_cdf_pdf_cut};
+use crate::normal::{normal_cdf_pdf, normal_cdf_pdf_cut};
+use crate::pixel_footprint::{RecordedToIdeal, StepKernel, footprint_widths};
+use crate::step_table::StepTable;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -725,27 +727,6 @@ const NP: usize = 9;
 /// The background level's parameters, pinned to the white level when the model has no outer step.
 const BACKGROUND: [usize; 2] = [7, 8];
 
-/// The standard normal's distribution and density at z, sharing one exponential. The
-/// distribution uses Abramowitz & Stegun 7.1.26 (|error| < 1.5e-7, a millionth of a grey level on
-/// a 100-level edge): the fit evaluates it a few hundred thousand times per tag.
-pub(crate) fn normal_cdf_pdf(z: f64) -> (f64, f64) {
-    const P: f64 = 0.327_591_1;
-    const A: [f64; 5] = [
-        0.254_829_592,
-        -0.284_496_736,
-        1.421_413_741,
-        -1.453_152_027,
-        1.061_405_429,
-    ];
-    let g = (-0.5 * z * z).exp();
-    let pdf = g * (0.5 * std::f64::consts::FRAC_2_SQRT_PI / std::f64::consts::SQRT_2);
-    let x = z.abs() / std::f64::consts::SQRT_2;
-    let t = 1.0 / (1.0 + P * x);
-    let poly = t * (A[0] + t * (A[1] + t * (A[2] + t * (A[3] + t * A[4]))));
-    let tail = 0.5 * poly * g;
-    (if z >= 0.0 { 1.0 - tail } else { tail }, pdf)
-}
-
 /// The blurred image of one straight stretch of the border, seen across it:
 ///
 /// I(τ, s) = B(τ) + (W(τ) − B(τ))·[Φ((s − e)/σ) + D(t)·(1 − Φ((s − e + c)/σ))]
@@ -965,6 +946,7 @@ fn fit_window(
             return Err("the edge runs off the image");
         }
         let model = PixelModel {
+            one_footprint: one_footprint(&samples),
             samples,
             transitions: transitions(&g.inner_white, &g.inner_boundaries(&along)),
             outer,
@@ -1158,64 +1140,94 @@ trait EdgeResiduals {
 /// background's parameters pinned when there is no outer step), and, for a model that is
 /// concluded on, every sample's residual and Jacobian row: the residuals a converged step away
 /// follow from them to second order ([`Evaluation::residuals_at`]), which saves a pass.
+///
+/// The samples' rows [J, r] are gathered and the sums taken at the end as one product AᵀA
+/// (`matrixmultiply`, through nalgebra, with the machine's widest vectors): sample by sample a
+/// rank-one update of JᵀJ was the largest single cost of a pass.
 struct Evaluation {
     p: Params,
     cost: f64,
     h: SMatrix<f64, NP, NP>,
     grad: Params,
-    keep_rows: bool,
-    rows: Vec<Row>,
+    /// Each sample's Jacobian row and residual, `ROW` values a sample.
+    rows: Vec<f64>,
+    /// Each sample's place (s across the detector's edge, τ along it), if its rows are kept.
+    places: Option<Vec<(f64, f64)>>,
 }
 
-/// A sample's place (s across the detector's edge, τ along it), residual and Jacobian row.
-struct Row {
-    s: f64,
-    tau: f64,
-    r: f64,
-    j: Params,
+/// Values a sample has in [`Evaluation::rows`]: its Jacobian row, then its residual.
+const ROW: usize = NP + 1;
+
+thread_local! {
+    /// The rows of the last evaluation that kept none, to fill again: a pass allocates nothing.
+    static SPARE_ROWS: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 impl Evaluation {
     fn new(p: &Params, keep_rows: bool, samples: usize) -> Self {
+        let mut rows = if keep_rows {
+            Vec::new()
+        } else {
+            SPARE_ROWS.with_borrow_mut(std::mem::take)
+        };
+        rows.clear();
+        rows.reserve(samples * ROW);
         Evaluation {
             p: *p,
             cost: 0.0,
             h: SMatrix::zeros(),
             grad: Params::zeros(),
-            keep_rows,
-            rows: Vec::with_capacity(if keep_rows { samples } else { 0 }),
+            rows,
+            places: keep_rows.then(|| Vec::with_capacity(samples)),
         }
     }
 
-    /// Adds the sample at (s, τ) whose residual is `r` and Jacobian row `j` (JᵀJ by its lower
-    /// triangle, mirrored in [`Evaluation::finish`]).
+    /// Adds the sample at (s, τ) whose residual is `r` and Jacobian row `j`.
+    #[inline]
     fn add(&mut self, s: f64, tau: f64, r: f64, j: &Params) {
-        self.cost += r * r;
-        self.h.syger(1.0, j, j, 1.0);
-        self.grad += j * r;
-        if self.keep_rows {
-            self.rows.push(Row { s, tau, r, j: *j });
+        self.rows.extend_from_slice(j.as_slice());
+        self.rows.push(r);
+        if let Some(places) = &mut self.places {
+            places.push((s, tau));
         }
     }
 
-    /// JᵀJ made whole, and the background's parameters pinned without an `outer` step.
+    /// The sums from the rows, and the background's parameters pinned without an `outer` step.
     fn finish(mut self, outer: bool) -> Self {
-        self.h.fill_upper_triangle_with_lower_triangle();
+        let n = self.rows.len() / ROW;
+        let mut sums = nalgebra::DMatrix::<f64>::zeros(ROW, ROW);
+        if n > 0 {
+            // A is n × ROW with a sample's values adjacent, and Aᵀ the same values column by
+            // column (nalgebra's `gemm` hands strided dynamic views to matrixmultiply).
+            let a = nalgebra::DMatrixView::from_slice_with_strides(&self.rows, n, ROW, ROW, 1);
+            let a_t = nalgebra::DMatrixView::from_slice(&self.rows, ROW, n);
+            sums.gemm(1.0, &a_t, &a, 0.0);
+        }
+        self.h = sums.fixed_view::<NP, NP>(0, 0).into_owned();
+        self.grad = sums.fixed_view::<NP, 1>(0, NP).into_owned();
+        self.cost = sums[(NP, NP)];
         pin_background(outer, &mut self.h, &mut self.grad);
+        if self.places.is_none() {
+            SPARE_ROWS.set(std::mem::take(&mut self.rows));
+        }
         self
     }
 
     /// Every sample's [`Residual`] at `p`, in the samples' order, from this evaluation's rows
     /// (r + J·(p − here)): what the covariance's correlation and the misfit share. The error is
     /// second order in the step, under 1e-6 grey levels for the few 1e-4 px a converged fit or
-    /// a polish leaves.
+    /// a polish leaves. Empty for an evaluation that kept no rows.
     fn residuals_at(&self, p: &Params) -> Vec<Residual> {
         let step = p - self.p;
+        let Some(places) = &self.places else {
+            return Vec::new();
+        };
         self.rows
-            .iter()
-            .map(|row| Residual {
-                across: row.s - (p[0] + p[1] * row.tau),
-                value: row.r + row.j.dot(&step),
+            .chunks_exact(ROW)
+            .zip(places)
+            .map(|(row, &(s, tau))| Residual {
+                across: s - (p[0] + p[1] * tau),
+                value: row[NP] + Params::from_column_slice(&row[..NP]).dot(&step),
             })
             .collect()
     }
@@ -1784,6 +1796,8 @@ struct PixelModel {
     transitions: Vec<(f64, f64)>,
     outer: bool,
     rows: Rows,
+    /// All samples share one footprint, so each pass's steps are tabulated ([`StepTable`]).
+    one_footprint: bool,
     evaluated: std::cell::Cell<usize>,
 }
 
@@ -1807,16 +1821,22 @@ fn transitions(white: &[bool], boundaries: &[f64]) -> Vec<(f64, f64)> {
 /// σ_t² = σ² + the footprint's variance along the edge.
 struct PixelKernel {
     step: StepKernel,
+    /// The step tabulated, when the pass's pixels share its footprint.
+    table: Option<StepTable>,
     var_t: f64,
     inv_sigma_t: f64,
     ratio_t: f64,
 }
 
 impl PixelKernel {
-    fn new(sigma: f64, smp: &PixelSample) -> Self {
+    /// The kernel of `smp`'s footprint; with `tabulate`, read from a [`StepTable`] (worth its
+    /// few hundred evaluations only when many pixels share the footprint).
+    fn new(sigma: f64, smp: &PixelSample, tabulate: bool) -> Self {
         let sigma_t2 = sigma * sigma + smp.var_t;
+        let step = StepKernel::new(sigma, smp.wa, smp.wb);
         PixelKernel {
-            step: StepKernel::new(sigma, smp.wa, smp.wb),
+            table: tabulate.then(|| StepTable::new(&step)).flatten(),
+            step,
             var_t: smp.var_t,
             inv_sigma_t: 1.0 / sigma_t2.sqrt(),
             ratio_t: sigma * sigma / sigma_t2,
@@ -1827,6 +1847,24 @@ impl PixelKernel {
     fn fits(&self, smp: &PixelSample) -> bool {
         self.step.widths == (smp.wa, smp.wb) && self.var_t == smp.var_t
     }
+
+    /// (F, dF/dx, dF/d ln σ) of the step at x.
+    #[inline]
+    fn step_at(&self, x: f64) -> (f64, f64, f64) {
+        match &self.table {
+            Some(table) => table.eval(x),
+            None => self.step.eval(x),
+        }
+    }
+}
+
+/// Whether all of `samples` share one footprint (an undistorted camera's window).
+fn one_footprint(samples: &[PixelSample]) -> bool {
+    samples.first().is_some_and(|f| {
+        samples
+            .iter()
+            .all(|s| (s.wa, s.wb, s.var_t) == (f.wa, f.wb, f.var_t))
+    })
 }
 
 impl PixelModel {
@@ -1836,6 +1874,7 @@ impl PixelModel {
         let samples = thin(&self.samples, t_from)?;
         Some(PixelModel {
             rows: runs(&samples),
+            one_footprint: one_footprint(&samples),
             samples,
             transitions: self.transitions.clone(),
             outer: self.outer,
@@ -1863,10 +1902,10 @@ impl PixelModel {
             return;
         };
         let sigma = p[6].exp();
-        let mut kernel = PixelKernel::new(sigma, first);
+        let mut kernel = PixelKernel::new(sigma, first, self.one_footprint);
         for smp in &self.samples {
             if !kernel.fits(smp) {
-                kernel = PixelKernel::new(sigma, smp);
+                kernel = PixelKernel::new(sigma, smp, false);
             }
             let (v, j) = self.eval(p, &kernel, smp);
             f(smp, v, j);
@@ -1880,7 +1919,7 @@ impl PixelModel {
         let black = p[2] + p[3] * tau;
         let white = p[4] + p[5] * tau;
         let step = white - black;
-        let step_at = |x: f64| kernel.step.eval(x);
+        let step_at = |x: f64| kernel.step_at(x);
         let (c1, d1, s1) = step_at(smp.s - e);
         let (c2, d2, s2) = step_at(smp.s - e + smp.depth);
         // The inner ring matters only where its step has not settled to white.
@@ -1963,42 +2002,37 @@ impl EdgeResiduals for PixelModel {
     /// correlate less than ρ_x·ρ_y) and turn negative at lag 2, and the product over-predicted
     /// the corners' spread (`tests/corner_covariance.rs`, see `pixel_model`).
     fn inflation(&self, residuals: &[Residual]) -> f64 {
-        let total = sum_of_squares(residuals);
-        // Runs hold consecutive x and are sorted by (y, first x): each row's runs are found
-        // by the row's offset from the first, and the pixel at x by its offset in its run.
-        let Some(&(y0, _, _)) = self.rows.first() else {
+        if self.rows.is_empty() {
             return 1.0;
-        };
-        let mut row_runs = vec![0usize; (self.rows[self.rows.len() - 1].0 - y0 + 2) as usize];
-        for &(y, _, _) in &self.rows {
-            row_runs[(y - y0 + 1) as usize] += 1;
         }
-        for i in 1..row_runs.len() {
-            row_runs[i] += row_runs[i - 1];
-        }
-        let find = |y: i32, x: i32| -> Option<usize> {
-            let r = usize::try_from(y - y0).ok()?;
-            let (from, to) = (*row_runs.get(r)?, *row_runs.get(r + 1)?);
-            self.rows[from..to].iter().find_map(|&(_, start, end)| {
-                let first = self.samples[start].x;
-                let j = start + usize::try_from(x - first).ok()?;
-                (j < end && self.samples[j].x == x).then_some(j)
-            })
-        };
+        let total = sum_of_squares(residuals);
+        let value = |i: usize| residuals[i].value;
+        // Half of the neighbourhood: the other half is the same pairs the other way. Runs
+        // hold consecutive x and are sorted by (y, first x), so the pairs of two runs at a
+        // given offset are one contiguous stretch of each.
         const L: i32 = INFLATION_LAGS;
         let mut sum = 0.0;
         for &(y, start, end) in &self.rows {
-            for i in start..end {
-                let x = self.samples[i].x;
-                // Half of the neighbourhood: the other half is the same pairs the other way.
-                for dy in 0..=L {
+            let xa = self.samples[start].x;
+            let mut pairs = |other: (usize, usize), dx: i32| {
+                let xb = self.samples[other.0].x;
+                let len_b = (other.1 - other.0) as i32;
+                let from = xa.max(xb - dx);
+                let to = (xa + (end - start) as i32).min(xb + len_b - dx);
+                for x in from..to {
+                    let i = start + (x - xa) as usize;
+                    let j = other.0 + (x + dx - xb) as usize;
+                    sum += value(i) * value(j);
+                }
+            };
+            for dx in 1..=L {
+                pairs((start, end), dx);
+            }
+            for dy in 1..=L {
+                let first = self.rows.partition_point(|r| r.0 < y + dy);
+                for &(_, s, e) in self.rows[first..].iter().take_while(|r| r.0 == y + dy) {
                     for dx in -L..=L {
-                        if dy == 0 && dx <= 0 {
-                            continue;
-                        }
-                        if let Some(j) = find(y + dy, x + dx) {
-                            sum += residuals[i].value * residuals[j].value;
-                        }
+                        pairs((s, e), dx);
                     }
                 }
             }
@@ -2198,12 +2232,14 @@ mod tests {
             ),
             outer: true,
             rows: Rows::new(),
+            one_footprint: false,
             evaluated: std::cell::Cell::new(0),
         };
-        for sigma in [0.4f64, 1.7] {
+        // The kernel evaluated directly and read from its table (`StepTable`).
+        for (sigma, tabulate) in [(0.4f64, false), (1.7, false), (0.4, true), (1.7, true)] {
             let p = Params::from([0.3, -0.2, 40.0, 3.0, 180.0, -5.0, sigma.ln(), 30.0, 4.0]);
             for sample in &model.samples {
-                let kernel = |q: &Params| PixelKernel::new(q[6].exp(), sample);
+                let kernel = |q: &Params| PixelKernel::new(q[6].exp(), sample, tabulate);
                 let (_, j) = model.eval(&p, &kernel(&p), sample);
                 for k in 0..NP {
                     let h = 1e-6;
@@ -2223,18 +2259,6 @@ mod tests {
                     );
                 }
             }
-        }
-    }
-
-    #[test]
-    fn normal_distribution_matches_libm() {
-        for i in -80..=80 {
-            let z = i as f64 / 10.0;
-            let (c, f) = normal_cdf_pdf(z);
-            let exact = 0.5 * (1.0 + libm::erf(z / std::f64::consts::SQRT_2));
-            assert!((c - exact).abs() < 2e-7, "{z}: {c} vs {exact}");
-            let density = (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt();
-            assert!((f - density).abs() < 1e-15);
         }
     }
 

@@ -1,0 +1,157 @@
+//! A [`StepKernel`] tabulated once per fit pass and read by cubic interpolation.
+//!
+//! Why: within one pass of the pixel-direct edge fit σ is fixed, and without distortion every
+//! pixel of an edge's window has the same footprint, so the three steps at each of a thousand or
+//! more pixels are the same function of one variable. Evaluated directly that is one to four
+//! exponentials a step, the largest share of a fit's time; a table of a few hundred points,
+//! built with the same kernel, gives it to a few 1e-7 of the step for a handful of multiplies.
+
+use crate::pixel_footprint::StepKernel;
+
+/// The interpolation's largest error, as a fraction of the step: a fiftieth of a thousandth of a
+/// grey level on a 100-level edge, and the order of the kernel's own error at its hand-over
+/// between forms.
+const TARGET_ERROR: f64 = 2e-7;
+/// Four-point Lagrange interpolation's error is at most this times h⁴·|F⁗|
+/// (max over [0, 1] of |(f + 1)f(f − 1)(f − 2)|/24 = (9/16)/24).
+const LAGRANGE_ERROR: f64 = 9.0 / 16.0 / 24.0;
+/// The coarsest spacing (px), so the derivatives, interpolated the same way, keep their digits.
+const MAX_SPACING_PX: f64 = 0.1;
+/// Beyond this many points a table costs more than the passes it serves save: evaluate directly.
+const MAX_POINTS: usize = 4096;
+
+/// (F, dF/dx, dF/d ln σ) of a kernel at points h apart from −reach − h to reach + 2h.
+pub(crate) struct StepTable {
+    reach: f64,
+    inv_h: f64,
+    points: Vec<[f64; 3]>,
+}
+
+impl StepTable {
+    /// The table of `kernel`, or None when it would need more than [`MAX_POINTS`] points (or
+    /// the kernel is degenerate).
+    pub(crate) fn new(kernel: &StepKernel) -> Option<Self> {
+        let reach = kernel.reach();
+        let bound = kernel.fourth_derivative_bound();
+        if !(bound.is_finite() && bound > 0.0) {
+            return None;
+        }
+        let h = (TARGET_ERROR / (LAGRANGE_ERROR * bound))
+            .powf(0.25)
+            .min(MAX_SPACING_PX);
+        // In f64 first: a trial step of the fit can make σ, and so the reach, enormous.
+        let intervals = (2.0 * reach / h).ceil();
+        if !(h > 0.0 && intervals >= 1.0 && intervals + 3.0 <= MAX_POINTS as f64) {
+            return None;
+        }
+        let n = intervals as usize;
+        let h = 2.0 * reach / n as f64;
+        let points = (0..n + 3)
+            .map(|j| {
+                let (f, dx, ds) = kernel.eval(-reach + (j as f64 - 1.0) * h);
+                [f, dx, ds]
+            })
+            .collect();
+        Some(StepTable {
+            reach,
+            inv_h: 1.0 / h,
+            points,
+        })
+    }
+
+    /// (F, dF/dx, dF/d ln σ) at x, as [`StepKernel::eval`].
+    #[inline]
+    pub(crate) fn eval(&self, x: f64) -> (f64, f64, f64) {
+        if x.abs() >= self.reach {
+            return (if x > 0.0 { 1.0 } else { 0.0 }, 0.0, 0.0);
+        }
+        let u = (x + self.reach) * self.inv_h;
+        // Through i32: the saturating conversion to usize costs several times as much.
+        let i = (u as i32 as usize).min(self.points.len() - 4);
+        let f = u - i as f64;
+        // Lagrange weights of the points at −1, 0, 1, 2 from i.
+        let (fm1, fm2, fp1) = (f - 1.0, f - 2.0, f + 1.0);
+        let w = [
+            -f * fm1 * fm2 / 6.0,
+            fp1 * fm1 * fm2 * 0.5,
+            -fp1 * f * fm2 * 0.5,
+            fp1 * f * fm1 / 6.0,
+        ];
+        let p = &self.points[i..i + 4];
+        let mut out = [0.0; 3];
+        for (q, &wk) in p.iter().zip(&w) {
+            for (o, &v) in out.iter_mut().zip(q) {
+                *o += wk * v;
+            }
+        }
+        (out[0], out[1], out[2])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Across the blurs the fit meets (its 0.06 px floor to soft 3 px) and the footprints of an
+    /// edge at every angle to the pixel grid, at its ideal scale and magnified or shrunk by a
+    /// lens, the table is within a few 1e-7 of the kernel and its derivatives within 1e-5 of
+    /// their largest (or 1e-6 of the step).
+    #[test]
+    fn table_matches_the_kernel() {
+        let mut worst: f64 = 0.0;
+        for &sigma in &[0.06, 0.1, 0.25, 0.4, 0.7, 1.0, 1.6, 3.0] {
+            for &angle in &[0.0_f64, 0.3, 2.0, 8.0, 20.0, 33.0, 45.0] {
+                for &scale in &[0.8, 1.0, 1.3] {
+                    let (a, b) = (
+                        scale * angle.to_radians().cos(),
+                        scale * angle.to_radians().sin(),
+                    );
+                    let kernel = StepKernel::new(sigma, a, b);
+                    let table = StepTable::new(&kernel).expect("a table");
+                    let reach = kernel.reach();
+                    let n = 5000;
+                    let (mut dx_max, mut ds_max) = (0.0_f64, 0.0_f64);
+                    let mut errors = [0.0_f64; 3];
+                    for i in 0..=n {
+                        // Irrational-ish steps, so points fall at every phase of the table.
+                        let x = -1.1 * reach + 2.2 * reach * (i as f64 * 0.618_034).fract();
+                        let (f, dx, ds) = kernel.eval(x);
+                        let (tf, tdx, tds) = table.eval(x);
+                        dx_max = dx_max.max(dx.abs());
+                        ds_max = ds_max.max(ds.abs());
+                        errors[0] = errors[0].max((f - tf).abs());
+                        errors[1] = errors[1].max((dx - tdx).abs());
+                        errors[2] = errors[2].max((ds - tds).abs());
+                    }
+                    let at = format!("σ {sigma} angle {angle}° scale {scale}");
+                    assert!(errors[0] < 5e-7, "{at}: F off by {:e}", errors[0]);
+                    let tolerance = |largest: f64| (1e-5 * largest).max(1e-6);
+                    assert!(
+                        errors[1] < tolerance(dx_max),
+                        "{at}: dF/dx off by {:e}",
+                        errors[1]
+                    );
+                    assert!(
+                        errors[2] < tolerance(ds_max),
+                        "{at}: dF/dlnσ off by {:e}",
+                        errors[2]
+                    );
+                    worst = worst.max(errors[0]);
+                }
+            }
+        }
+        println!("step table vs kernel: worst F error {worst:e}");
+    }
+
+    /// A trial step of a fit can put σ anywhere: no table then, and the kernel is evaluated
+    /// directly (which saturates or gives NaN for the fit to refuse).
+    #[test]
+    fn degenerate_kernels_have_no_table() {
+        for sigma in [1e300, 1e6, 0.0, f64::NAN, f64::INFINITY] {
+            assert!(
+                StepTable::new(&StepKernel::new(sigma, 0.8, 0.6)).is_none(),
+                "σ {sigma}"
+            );
+        }
+    }
+}
