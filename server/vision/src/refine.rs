@@ -1051,7 +1051,7 @@ fn fit_pixels(
     let Some(thinned) = thinned else {
         return solve(model, p, g, settings, outer, frame);
     };
-    let (p, _) = minimise(thinned, p, settings, false)?;
+    let (p, _) = minimise(thinned, p, settings)?;
     let (p, at) = polish(model, p)?;
     let mut fit = conclude(model, p, &at, g, settings, outer, frame)?;
     fit.fit.evaluations += thinned.evaluated();
@@ -1122,8 +1122,8 @@ struct EdgeFrame {
 trait EdgeResiduals {
     fn len(&self) -> usize;
     /// Cost and normal equations at `p`, in one pass over the samples, with every sample's
-    /// residual and Jacobian row if `keep_rows` (what a conclusion from it needs).
-    fn evaluate(&self, p: &Params, keep_rows: bool) -> Evaluation;
+    /// residual and Jacobian row (what a conclusion from it needs).
+    fn evaluate(&self, p: &Params) -> Evaluation;
     /// Samples evaluated so far, over every pass.
     fn evaluated(&self) -> usize;
     /// Parameters the fit estimates.
@@ -1137,48 +1137,48 @@ trait EdgeResiduals {
 }
 
 /// One pass of a model over its samples at `p`: the sum of squared residuals, JᵀJ and Jᵀr (the
-/// background's parameters pinned when there is no outer step), and, for a model that is
-/// concluded on, every sample's residual and Jacobian row: the residuals a converged step away
-/// follow from them to second order ([`Evaluation::residuals_at`]), which saves a pass.
+/// background's parameters pinned when there is no outer step), and every sample's residual and
+/// Jacobian row: the residuals a converged step away follow from them to second order
+/// ([`Evaluation::residuals_at`]), which saves a pass.
 ///
 /// The samples' rows [J, r] are gathered and the sums taken at the end as one product AᵀA
 /// (`matrixmultiply`, through nalgebra, with the machine's widest vectors): sample by sample a
-/// rank-one update of JᵀJ was the largest single cost of a pass.
+/// rank-one update of JᵀJ was the largest single cost of a pass. The rows' buffers are reused
+/// from pass to pass ([`SPARE_BUFFERS`]).
 struct Evaluation {
     p: Params,
     cost: f64,
     h: SMatrix<f64, NP, NP>,
     grad: Params,
-    /// Each sample's Jacobian row and residual, `ROW` values a sample.
+    /// Each sample's Jacobian row, residual, s and τ: `STRIDE` values a sample.
     rows: Vec<f64>,
-    /// Each sample's place (s across the detector's edge, τ along it), if its rows are kept.
-    places: Option<Vec<(f64, f64)>>,
 }
 
-/// Values a sample has in [`Evaluation::rows`]: its Jacobian row, then its residual.
+/// The values of a sample in [`Evaluation::rows`] that the sums are taken over: its Jacobian
+/// row, then its residual.
 const ROW: usize = NP + 1;
+/// All of a sample's values there: those, then its place (s across the detector's edge, τ along
+/// it).
+const STRIDE: usize = ROW + 2;
+/// Spare row buffers a thread keeps: two evaluations are alive at once in a fit (the current one
+/// and a trial), so a fit's passes allocate nothing once its first two have.
+const SPARE_BUFFERS: usize = 2;
 
 thread_local! {
-    /// The rows of the last evaluation that kept none, to fill again: a pass allocates nothing.
-    static SPARE_ROWS: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+    static SPARE_ROWS: std::cell::RefCell<Vec<Vec<f64>>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
 impl Evaluation {
-    fn new(p: &Params, keep_rows: bool, samples: usize) -> Self {
-        let mut rows = if keep_rows {
-            Vec::new()
-        } else {
-            SPARE_ROWS.with_borrow_mut(std::mem::take)
-        };
+    fn new(p: &Params, samples: usize) -> Self {
+        let mut rows = SPARE_ROWS.with_borrow_mut(|spare| spare.pop().unwrap_or_default());
         rows.clear();
-        rows.reserve(samples * ROW);
+        rows.reserve(samples * STRIDE);
         Evaluation {
             p: *p,
             cost: 0.0,
             h: SMatrix::zeros(),
             grad: Params::zeros(),
             rows,
-            places: keep_rows.then(|| Vec::with_capacity(samples)),
         }
     }
 
@@ -1186,50 +1186,51 @@ impl Evaluation {
     #[inline]
     fn add(&mut self, s: f64, tau: f64, r: f64, j: &Params) {
         self.rows.extend_from_slice(j.as_slice());
-        self.rows.push(r);
-        if let Some(places) = &mut self.places {
-            places.push((s, tau));
-        }
+        self.rows.extend_from_slice(&[r, s, tau]);
     }
 
     /// The sums from the rows, and the background's parameters pinned without an `outer` step.
     fn finish(mut self, outer: bool) -> Self {
-        let n = self.rows.len() / ROW;
-        let mut sums = nalgebra::DMatrix::<f64>::zeros(ROW, ROW);
+        let n = self.rows.len() / STRIDE;
+        let mut sums = SMatrix::<f64, ROW, ROW>::zeros();
         if n > 0 {
-            // A is n × ROW with a sample's values adjacent, and Aᵀ the same values column by
-            // column (nalgebra's `gemm` hands strided dynamic views to matrixmultiply).
-            let a = nalgebra::DMatrixView::from_slice_with_strides(&self.rows, n, ROW, ROW, 1);
-            let a_t = nalgebra::DMatrixView::from_slice(&self.rows, ROW, n);
+            // A is n × ROW, a sample's values adjacent, and Aᵀ the same values column by
+            // column: nalgebra's `gemm` hands strided dynamic views to matrixmultiply.
+            let a = nalgebra::DMatrixView::from_slice_with_strides(&self.rows, n, ROW, STRIDE, 1);
+            let a_t = nalgebra::DMatrixView::from_slice_with_strides(&self.rows, ROW, n, 1, STRIDE);
             sums.gemm(1.0, &a_t, &a, 0.0);
         }
         self.h = sums.fixed_view::<NP, NP>(0, 0).into_owned();
         self.grad = sums.fixed_view::<NP, 1>(0, NP).into_owned();
         self.cost = sums[(NP, NP)];
         pin_background(outer, &mut self.h, &mut self.grad);
-        if self.places.is_none() {
-            SPARE_ROWS.set(std::mem::take(&mut self.rows));
-        }
         self
     }
 
     /// Every sample's [`Residual`] at `p`, in the samples' order, from this evaluation's rows
     /// (r + J·(p − here)): what the covariance's correlation and the misfit share. The error is
     /// second order in the step, under 1e-6 grey levels for the few 1e-4 px a converged fit or
-    /// a polish leaves. Empty for an evaluation that kept no rows.
+    /// a polish leaves.
     fn residuals_at(&self, p: &Params) -> Vec<Residual> {
         let step = p - self.p;
-        let Some(places) = &self.places else {
-            return Vec::new();
-        };
         self.rows
-            .chunks_exact(ROW)
-            .zip(places)
-            .map(|(row, &(s, tau))| Residual {
-                across: s - (p[0] + p[1] * tau),
+            .chunks_exact(STRIDE)
+            .map(|row| Residual {
+                across: row[ROW] - (p[0] + p[1] * row[ROW + 1]),
                 value: row[NP] + Params::from_column_slice(&row[..NP]).dot(&step),
             })
             .collect()
+    }
+}
+
+impl Drop for Evaluation {
+    fn drop(&mut self) {
+        let rows = std::mem::take(&mut self.rows);
+        SPARE_ROWS.with_borrow_mut(|spare| {
+            if spare.len() < SPARE_BUFFERS {
+                spare.push(rows);
+            }
+        });
     }
 }
 
@@ -1269,11 +1270,11 @@ impl EdgeResiduals for ProfileFit<'_> {
         self.evaluated.get()
     }
 
-    fn evaluate(&self, p: &Params, keep_rows: bool) -> Evaluation {
+    fn evaluate(&self, p: &Params) -> Evaluation {
         self.evaluated
             .set(self.evaluated.get() + self.samples.len());
         let inner = self.model.inner_fractions(p[6].exp());
-        let mut e = Evaluation::new(p, keep_rows, self.samples.len());
+        let mut e = Evaluation::new(p, self.samples.len());
         for smp in self.samples {
             let (v, j) = self.model.eval(p, smp, inner[smp.profile]);
             e.add(smp.s, smp.tau, v - smp.value, &j);
@@ -1300,7 +1301,7 @@ fn solve(
     outer: bool,
     frame: &EdgeFrame,
 ) -> Result<WindowFit, &'static str> {
-    let (p, at) = minimise(model, p, settings, true)?;
+    let (p, at) = minimise(model, p, settings)?;
     conclude(model, p, &at, g, settings, outer, frame)
 }
 
@@ -1314,20 +1315,19 @@ fn converged(step: &Params) -> bool {
 }
 
 /// The Levenberg–Marquardt minimum of `model`'s cost from the initial guess `p`, and the last
-/// evaluation (with its rows if `keep_rows`): at the minimum, or one converged step before it. Why that step is taken without
+/// evaluation: at the minimum, or one converged step before it. Why that step is taken without
 /// evaluating where it lands: an undamped step this small moves the cost and JᵀJ only at second
 /// order, and checking it was a whole pass over the samples, a sixth of a fit.
 fn minimise(
     model: &impl EdgeResiduals,
     p: Params,
     settings: &RefineSettings,
-    keep_rows: bool,
 ) -> Result<(Params, Evaluation), &'static str> {
     // NaN levels (no samples on one side) fail this too.
     if (p[4] - p[2]).partial_cmp(&settings.min_contrast) != Some(std::cmp::Ordering::Greater) {
         return Err("no contrast across the edge");
     }
-    let mut at = model.evaluate(&p, keep_rows);
+    let mut at = model.evaluate(&p);
     let mut lambda = GAUSS_NEWTON_LAMBDA;
     for _ in 0..MAX_ITERATIONS {
         loop {
@@ -1347,7 +1347,7 @@ fn minimise(
             if converged(&step) && lambda <= GAUSS_NEWTON_LAMBDA {
                 return Ok((candidate, at));
             }
-            let next = model.evaluate(&candidate, keep_rows);
+            let next = model.evaluate(&candidate);
             if next.cost < at.cost {
                 at = next;
                 lambda = (lambda * 0.3).max(1e-9);
@@ -1647,7 +1647,7 @@ fn polish(model: &PixelModel, p: Params) -> Result<(Params, Evaluation), &'stati
         model.bound(&mut next);
         Ok(next)
     };
-    let second = model.evaluate(&gauss_newton(&model.evaluate(&p, false))?, true);
+    let second = model.evaluate(&gauss_newton(&model.evaluate(&p))?);
     Ok((gauss_newton(&second)?, second))
 }
 
@@ -1869,7 +1869,7 @@ fn one_footprint(samples: &[PixelSample]) -> bool {
 
 impl PixelModel {
     /// The same edge on [`thin`]'s share of its pixels, if it has more than
-    /// [`MAX_EDGE_PIXELS`]; only iterated on, so its evaluations keep no rows.
+    /// [`MAX_EDGE_PIXELS`]; only iterated on.
     fn thinned(&self, t_from: f64) -> Option<PixelModel> {
         let samples = thin(&self.samples, t_from)?;
         Some(PixelModel {
@@ -1969,10 +1969,10 @@ impl EdgeResiduals for PixelModel {
         self.evaluated.get()
     }
 
-    fn evaluate(&self, p: &Params, keep_rows: bool) -> Evaluation {
+    fn evaluate(&self, p: &Params) -> Evaluation {
         self.evaluated
             .set(self.evaluated.get() + self.samples.len());
-        let mut e = Evaluation::new(p, keep_rows, self.samples.len());
+        let mut e = Evaluation::new(p, self.samples.len());
         self.for_each(p, |smp, v, j| e.add(smp.s, smp.tau, v - smp.value, &j));
         e.finish(self.outer)
     }
