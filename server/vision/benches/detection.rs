@@ -5,7 +5,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use digsight_vision::render::analytic::{self, AnalyticSettings, Psf};
 use digsight_vision::render::fixed_camera::FixedCamera;
-use digsight_vision::render::placement::{facing, look_at};
+use digsight_vision::render::placement::facing;
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{
     CameraModel, Detector, DetectorSettings, MarkerBoard, RefineSettings, TagFamily,
@@ -14,22 +14,11 @@ use digsight_vision::{
 use nalgebra::{Isometry3, Point3};
 use std::hint::black_box;
 
+mod common;
+use common::scene_at;
+
 fn scene() -> (CameraModel, Isometry3<f64>, Scene) {
     scene_at(10.0)
-}
-
-/// The tag `distance` m ahead (along the world's y).
-fn scene_at(distance: f64) -> (CameraModel, Isometry3<f64>, Scene) {
-    let camera = CameraModel::pinhole(1280, 960, 1731.0, 1731.0, 639.5, 479.5);
-    let eye = Point3::new(0.0, 0.0, 2.5);
-    let centre = Point3::new(0.05 * distance, distance, 1.0);
-    let scene = Scene {
-        markers: vec![PlacedMarker {
-            board: MarkerBoard::single(TagFamily::Tag36h11, 10, 0.46),
-            pose: facing(centre, eye).unwrap(),
-        }],
-    };
-    (camera, look_at(eye, centre).unwrap(), scene)
 }
 
 fn detection(c: &mut Criterion) {

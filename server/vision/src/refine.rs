@@ -1141,9 +1141,9 @@ trait EdgeResiduals {
 /// Jacobian row: the residuals a converged step away follow from them to second order
 /// ([`Evaluation::residuals_at`]), which saves a pass.
 ///
-/// The samples' rows [J, r] are gathered and the sums taken at the end as one product AᵀA
-/// (`matrixmultiply`, through nalgebra, with the machine's widest vectors): sample by sample a
-/// rank-one update of JᵀJ was the largest single cost of a pass. The rows' buffers are reused
+/// The samples' rows [J, r] are gathered and the sums taken at the end, a block of samples at
+/// a time ([`lower_products`]): sample by sample a rank-one update of JᵀJ was the largest single
+/// cost of a pass. The rows' buffers are reused
 /// from pass to pass ([`SPARE_BUFFERS`]).
 struct Evaluation {
     p: Params,
@@ -1191,18 +1191,15 @@ impl Evaluation {
 
     /// The sums from the rows, and the background's parameters pinned without an `outer` step.
     fn finish(mut self, outer: bool) -> Self {
-        let n = self.rows.len() / STRIDE;
-        let mut sums = SMatrix::<f64, ROW, ROW>::zeros();
-        if n > 0 {
-            // A is n × ROW, a sample's values adjacent, and Aᵀ the same values column by
-            // column: nalgebra's `gemm` hands strided dynamic views to matrixmultiply.
-            let a = nalgebra::DMatrixView::from_slice_with_strides(&self.rows, n, ROW, STRIDE, 1);
-            let a_t = nalgebra::DMatrixView::from_slice_with_strides(&self.rows, ROW, n, 1, STRIDE);
-            sums.gemm(1.0, &a_t, &a, 0.0);
+        let sums = lower_products(&self.rows);
+        for (i, row) in sums.iter().enumerate().take(NP) {
+            for (k, &v) in row.iter().enumerate().take(i + 1) {
+                self.h[(i, k)] = v;
+                self.h[(k, i)] = v;
+            }
         }
-        self.h = sums.fixed_view::<NP, NP>(0, 0).into_owned();
-        self.grad = sums.fixed_view::<NP, 1>(0, NP).into_owned();
-        self.cost = sums[(NP, NP)];
+        self.grad = Params::from_column_slice(&sums[NP][..NP]);
+        self.cost = sums[NP][NP];
         pin_background(outer, &mut self.h, &mut self.grad);
         self
     }
@@ -1221,6 +1218,39 @@ impl Evaluation {
             })
             .collect()
     }
+}
+
+/// Samples whose rows [`lower_products`] takes together: a block that stays in registers and L1.
+const BLOCK: usize = 8;
+
+/// The lower triangle of AᵀA, A the rows' first `ROW` values of every sample (`STRIDE` apart):
+/// a block of samples at a time, transposed, so that each of the 55 sums takes the block's
+/// products in one vectorisable run instead of one sample's rank-one update at a time.
+fn lower_products(rows: &[f64]) -> [[f64; ROW]; ROW] {
+    let mut sums = [[0.0; ROW]; ROW];
+    let mut block = [[0.0; BLOCK]; ROW];
+    for chunk in rows.chunks(STRIDE * BLOCK) {
+        let filled = chunk.len() / STRIDE;
+        for (i, sample) in chunk.chunks_exact(STRIDE).enumerate() {
+            for (column, &value) in block.iter_mut().zip(&sample[..ROW]) {
+                column[i] = value;
+            }
+        }
+        for column in &mut block {
+            column[filled..].fill(0.0);
+        }
+        for a in 0..ROW {
+            for b in 0..=a {
+                let (x, y) = (&block[a], &block[b]);
+                let mut dot = 0.0;
+                for k in 0..BLOCK {
+                    dot += x[k] * y[k];
+                }
+                sums[a][b] += dot;
+            }
+        }
+    }
+    sums
 }
 
 impl Drop for Evaluation {
@@ -1720,7 +1750,9 @@ fn pixel_samples(
         (a.0 + f * (b.0 - a.0), a.1 + f * (b.1 - a.1))
     };
     let (w, h) = sampler.image.dimensions();
-    let mut samples = Vec::new();
+    // About one pixel per ideal pixel of the window: reserved once, not grown by doubling.
+    let area = (window.t_to - window.t_from) * (window.s_to - window.s_from);
+    let mut samples = Vec::with_capacity((1.1 * area.max(0.0)) as usize + 64);
     let mut expected = 0usize;
     // Each row's x range from the outline's segments within a pixel of it (their ends bound
     // where the outline crosses the row, with some to spare): every segment put into the few
@@ -2256,6 +2288,32 @@ mod tests {
                         sample.t,
                         sample.s,
                         j[k]
+                    );
+                }
+            }
+        }
+    }
+
+    /// The blocked sums against a sample-by-sample rank-one update, for counts that fill no
+    /// block, some blocks and some and a part.
+    #[test]
+    fn normal_equations_in_blocks_are_the_rank_one_sums() {
+        for n in [0usize, 3, 8, 13, 40] {
+            let rows: Vec<f64> = (0..n * STRIDE)
+                .map(|i| ((i * 7919) % 1013) as f64 / 101.3 - 5.0)
+                .collect();
+            let blocked = lower_products(&rows);
+            let mut direct = SMatrix::<f64, ROW, ROW>::zeros();
+            for sample in rows.chunks_exact(STRIDE) {
+                let v = SVector::<f64, ROW>::from_column_slice(&sample[..ROW]);
+                direct += v * v.transpose();
+            }
+            for a in 0..ROW {
+                for b in 0..=a {
+                    let (x, y) = (blocked[a][b], direct[(a, b)]);
+                    assert!(
+                        (x - y).abs() <= 1e-12 * y.abs().max(1.0),
+                        "n {n} ({a}, {b}): {x} vs {y}"
                     );
                 }
             }
