@@ -5,6 +5,7 @@ pub mod camera;
 pub mod detection;
 pub mod family;
 pub mod image_io;
+pub(crate) mod lagrange_table;
 pub mod marker;
 pub mod noise;
 pub(crate) mod normal;

@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 use crate::camera::CameraModel;
 use crate::detection::Detection;
 use crate::family::{TagBitmap, TagFamily};
-use crate::normal::{normal_cdf_pdf, normal_cdf_pdf_cut};
+use crate::normal::normal_cdf_pdf;
 use crate::pixel_footprint::{RecordedToIdeal, StepKernel, footprint_widths};
 use crate::step_table::StepTable;
 
@@ -1920,7 +1920,7 @@ impl PixelModel {
         let (mut d, mut dd) = (0.0, 0.0);
         for &(boundary, sign) in &self.transitions {
             let z = (t - boundary) * kernel.inv_sigma_t;
-            let (c, f) = normal_cdf_pdf_cut(z);
+            let (c, f) = normal_cdf_pdf(z);
             d += sign * c;
             dd -= sign * f * z;
         }

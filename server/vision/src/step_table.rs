@@ -6,25 +6,22 @@
 //! exponentials a step, the largest share of a fit's time; a table of a few hundred points,
 //! built with the same kernel, gives it to a few 1e-7 of the step for a handful of multiplies.
 
+use crate::lagrange_table::{LAGRANGE_ERROR, LagrangeTable};
 use crate::pixel_footprint::StepKernel;
 
 /// The interpolation's largest error, as a fraction of the step: a fiftieth of a thousandth of a
 /// grey level on a 100-level edge, and the order of the kernel's own error at its hand-over
 /// between forms.
 const TARGET_ERROR: f64 = 2e-7;
-/// Four-point Lagrange interpolation's error is at most this times h⁴·|F⁗|
-/// (max over [0, 1] of |(f + 1)f(f − 1)(f − 2)|/24 = (9/16)/24).
-const LAGRANGE_ERROR: f64 = 9.0 / 16.0 / 24.0;
 /// The coarsest spacing (px), so the derivatives, interpolated the same way, keep their digits.
 const MAX_SPACING_PX: f64 = 0.1;
 /// Beyond this many points a table costs more than the passes it serves save: evaluate directly.
 const MAX_POINTS: usize = 4096;
 
-/// (F, dF/dx, dF/d ln σ) of a kernel at points h apart from −reach − h to reach + 2h.
+/// (F, dF/dx, dF/d ln σ) of a kernel over [−reach, reach], beyond which the step is 0 or 1.
 pub(crate) struct StepTable {
     reach: f64,
-    inv_h: f64,
-    points: Vec<[f64; 3]>,
+    table: LagrangeTable<3>,
 }
 
 impl StepTable {
@@ -44,19 +41,11 @@ impl StepTable {
         if !(h > 0.0 && intervals >= 1.0 && intervals + 3.0 <= MAX_POINTS as f64) {
             return None;
         }
-        let n = intervals as usize;
-        let h = 2.0 * reach / n as f64;
-        let points = (0..n + 3)
-            .map(|j| {
-                let (f, dx, ds) = kernel.eval(-reach + (j as f64 - 1.0) * h);
-                [f, dx, ds]
-            })
-            .collect();
-        Some(StepTable {
-            reach,
-            inv_h: 1.0 / h,
-            points,
-        })
+        let table = LagrangeTable::new(-reach, reach, intervals as usize, |x| {
+            let (f, dx, ds) = kernel.eval(x);
+            [f, dx, ds]
+        });
+        Some(StepTable { reach, table })
     }
 
     /// (F, dF/dx, dF/d ln σ) at x, as [`StepKernel::eval`].
@@ -65,26 +54,8 @@ impl StepTable {
         if x.abs() >= self.reach {
             return (if x > 0.0 { 1.0 } else { 0.0 }, 0.0, 0.0);
         }
-        let u = (x + self.reach) * self.inv_h;
-        // Through i32: the saturating conversion to usize costs several times as much.
-        let i = (u as i32 as usize).min(self.points.len() - 4);
-        let f = u - i as f64;
-        // Lagrange weights of the points at −1, 0, 1, 2 from i.
-        let (fm1, fm2, fp1) = (f - 1.0, f - 2.0, f + 1.0);
-        let w = [
-            -f * fm1 * fm2 / 6.0,
-            fp1 * fm1 * fm2 * 0.5,
-            -fp1 * f * fm2 * 0.5,
-            fp1 * f * fm1 / 6.0,
-        ];
-        let p = &self.points[i..i + 4];
-        let mut out = [0.0; 3];
-        for (q, &wk) in p.iter().zip(&w) {
-            for (o, &v) in out.iter_mut().zip(q) {
-                *o += wk * v;
-            }
-        }
-        (out[0], out[1], out[2])
+        let [f, dx, ds] = self.table.at(x);
+        (f, dx, ds)
     }
 }
 
