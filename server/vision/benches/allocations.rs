@@ -126,6 +126,21 @@ fn main() {
             }),
         ));
     }
+    // Through a distorted lens the pixels are mapped through anchors and the steps evaluated
+    // pixel by pixel (no tables).
+    let (camera, pose, scene) = scene_at(10.0);
+    let lens = common::distorted(&camera);
+    let image = render(&lens, &pose, &scene, &RenderSettings::outdoor(7))
+        .expect("a render")
+        .image;
+    let mut detector = Detector::new(DetectorSettings::default()).expect("a detector");
+    let detection = detector.detect(&image).expect("a detection").remove(0);
+    rows.push((
+        "refine one 10 m tag through a distorted lens, from the image".to_string(),
+        per_call(calls, || {
+            black_box(refine_corners(&image, &lens, &detection, &pixel).expect("a fit"));
+        }),
+    ));
     println!("Rust heap allocations per call, steady state ({calls} calls after one):");
     println!("| stage | allocations | bytes |");
     println!("| --- | --- | --- |");

@@ -90,20 +90,36 @@ fn detection(c: &mut Criterion) {
         .image;
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     let detection = detector.detect(&image).unwrap().remove(0);
-    let refine = RefineSettings::default();
-    c.bench_function("refine_corners/outdoor 10 m tag", |b| {
-        b.iter(|| refine_corners(black_box(&image), &camera, &detection, &refine).unwrap())
-    });
-    // The pixel-direct fit (`RefineSettings::pixel_model`) on the same frame, and both fits on
-    // clean analytic renders of the same tag, sharp (σ 0.4 px) and blurred (σ 2 px): the pixel
-    // model's cost depends on how many pixels each step's blur reaches.
-    let pixel = RefineSettings {
-        pixel_model: true,
+    // The profile fit (bilinear samples along profiles normal to each edge, `pixel_model =
+    // false`) and the default pixel-direct fit on the same frame, and both on clean analytic
+    // renders of the same tag, sharp (σ 0.4 px) and blurred (σ 2 px): the pixel model's cost
+    // depends on how many pixels each step's blur reaches.
+    let refine = RefineSettings {
+        pixel_model: false,
         ..RefineSettings::default()
     };
+    c.bench_function("refine_corners/outdoor 10 m tag/profiles", |b| {
+        b.iter(|| refine_corners(black_box(&image), &camera, &detection, &refine).unwrap())
+    });
+    let pixel = RefineSettings::default();
     c.bench_function("refine_corners/outdoor 10 m tag/pixel model", |b| {
         b.iter(|| refine_corners(black_box(&image), &camera, &detection, &pixel).unwrap())
     });
+    // Through a distorted lens no two pixels of an edge share a footprint exactly, so the
+    // steps are evaluated pixel by pixel instead of read from a table (`step_table`).
+    let lens = common::distorted(&camera);
+    let image_lens = render(&lens, &pose, &scene, &RenderSettings::outdoor(7))
+        .unwrap()
+        .image;
+    let detection_lens = detector.detect(&image_lens).unwrap().remove(0);
+    c.bench_function(
+        "refine_corners/outdoor 10 m tag, distorted lens/pixel model",
+        |b| {
+            b.iter(|| {
+                refine_corners(black_box(&image_lens), &lens, &detection_lens, &pixel).unwrap()
+            })
+        },
+    );
     // Large tags' edges are thinned, then polished on every pixel (`thin_large_edges`): at 10 m
     // (1 300 pixels an edge) and 5 m (2 800), against iterating on every pixel.
     let every = RefineSettings {

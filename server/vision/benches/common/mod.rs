@@ -2,7 +2,7 @@
 
 use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, Scene};
-use digsight_vision::{CameraModel, MarkerBoard, TagFamily};
+use digsight_vision::{CameraModel, Distortion, MarkerBoard, TagFamily};
 use nalgebra::{Isometry3, Point3};
 
 /// The tag `distance` m ahead (along the world's y), facing a camera 2.5 m up.
@@ -21,4 +21,18 @@ pub fn scene_at(distance: f64) -> (CameraModel, Isometry3<f64>, Scene) {
         look_at(eye, centre).expect("a view of the tag"),
         scene,
     )
+}
+
+/// `camera` through a lens with the barrel and tangential distortion of a wide webcam
+/// (k1 −0.25, k2 0.08, p1 4e-4, p2 −3e-4).
+pub fn distorted(camera: &CameraModel) -> CameraModel {
+    let mut lens = *camera;
+    lens.distortion = Distortion {
+        k1: -0.25,
+        k2: 0.08,
+        p1: 4e-4,
+        p2: -3e-4,
+        k3: 0.0,
+    };
+    lens
 }
