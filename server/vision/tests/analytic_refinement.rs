@@ -194,13 +194,8 @@ fn fits_started_from_the_last_frame_agree_on_analytic_renders() {
     // is thinned, 10 m is not; the disk PSF is a shape the edge model does not assume.
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     let camera = paper_camera();
-    let cold = RefineSettings {
-        thin_large_edges: false,
-        warm_start: false,
-        ..Default::default()
-    };
+    let cold = every_pixel_from_the_image();
     let (mut worst, mut worst_sd, mut warm_cost, mut cold_cost) = (0.0f64, 0.0f64, 0usize, 0usize);
-    let cost = |r: &digsight_vision::Refined| r.edges.iter().map(|e| e.evaluations).sum::<usize>();
     for (distance, psf) in [
         (3.5, Psf::Gaussian { sigma_px: 0.8 }),
         (10.0, Psf::Disk { radius_px: 1.5 }),
@@ -231,9 +226,9 @@ fn fits_started_from_the_last_frame_agree_on_analytic_renders() {
                 worst = worst.max(corner);
                 worst_sd = worst_sd.max(sd);
                 if frame > 0 {
-                    warm_cost += cost(&warm);
+                    warm_cost += evaluations(&warm);
                     let afresh = refine_corners(&r.image, &camera, d, &RefineSettings::default());
-                    cold_cost += cost(&afresh.unwrap());
+                    cold_cost += evaluations(&afresh.unwrap());
                 }
                 start = Some(warm.start);
             }
@@ -253,97 +248,122 @@ fn fits_started_from_the_last_frame_agree_on_analytic_renders() {
     assert!(ratio < 0.98, "{ratio:.2} of the cost");
 }
 
-/// A camera with a gamma response (sRGB-like webcams: grey = 255·light^(1/2.2)), on the analytic
-/// renderer's gamma sensor. Declared (`[refine] gamma = 2.2`) the edge fits see the light
-/// itself — on the same image the refined corners are a linear camera's — but AprilTag works
+/// A camera with a gamma response (sRGB-like webcams: grey = 255·light^(1/2.2)), on both
+/// renderers' gamma sensors (the analytic one, and the supersampling one with its blur on the
+/// light before the response). Declared (`[refine] gamma = 2.2`) the edge fits see the light
+/// itself — on the same detection the refined corners are a linear camera's — but AprilTag works
 /// on the encoded grey levels and its corners come out 0.6 px off, and the refinement's window
-/// and ring geometry, built from them, carry about a tenth of that into the refined corners
-/// (measured 0.052 px RMS against the linear camera's 0.009). Refined once more from the
-/// refined corners they are within 1.5× a linear camera's (0.014): that second anchoring is the
-/// next step for issue 15, not yet the default. Undeclared, the edge's profile is asymmetric
-/// and the tag comes out 0.3 px small, with an even misfit that says so.
+/// and ring geometry, built from them, carry about a tenth of that into the refined corners.
+/// Refined once more from the refined corners they are within 1.5× a linear camera's: that
+/// second anchoring is the next step for issue 15, not yet the default. Undeclared, the edge's
+/// profile is asymmetric and the tag comes out 0.3 px small, with an even misfit that says so.
 #[test]
 fn a_declared_gamma_keeps_a_gamma_cameras_corners() {
+    use digsight_vision::render::{RenderSettings, Rendered, render};
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     let scene = tilted_scene_at_10_m();
-    let render_with = |gamma: f64, k: usize| {
-        let settings = AnalyticSettings {
-            psf: Psf::Gaussian { sigma_px: 1.0 },
-            noise_grey_levels: 2.0,
-            gamma,
-            seed: k as u64,
-            ..AnalyticSettings::default()
-        };
-        let camera = phased_camera(k);
-        let r = analytic::render(&camera, &camera_pose(), &scene, &settings).unwrap();
-        (camera, r)
-    };
     let phases = 8;
-    let linear: Vec<_> = (0..phases).map(|k| render_with(1.0, k)).collect();
-    let encoded: Vec<_> = (0..phases).map(|k| render_with(2.2, k)).collect();
     let declared = RefineSettings {
         gamma: 2.2,
         ..RefineSettings::default()
     };
-    let (_, on_linear) = measure(&mut detector, &linear);
-    let (raw, with_gamma) = measure_with(&mut detector, &encoded, &declared);
-    let (_, without) = measure(&mut detector, &encoded);
-    // The same fits, anchored a second time on the first's corners; and the worst even
-    // misfit (of the contrast) with and without the gamma declared.
-    let mut again = Errors::default();
-    let (mut even_declared, mut even_undeclared) = (0.0f64, 0.0f64);
-    for (camera, r) in &encoded {
-        let truth = r.truth_for(TagFamily::Tag36h11, 0).unwrap().corners;
-        let d = detector
-            .detect(&r.image)
-            .unwrap()
-            .into_iter()
-            .find(|d| d.id == 0)
-            .unwrap();
-        let first = refine_corners(&r.image, camera, &d, &declared).unwrap();
-        let mut anchored = d.clone();
-        anchored.corners = first.corners;
-        let second = refine_corners(&r.image, camera, &anchored, &declared).unwrap();
-        again.add(&second.corners, &truth);
+    for analytic_renderer in [true, false] {
+        let render_with = |gamma: f64, k: usize| {
+            let camera = phased_camera(k);
+            let r = if analytic_renderer {
+                let settings = AnalyticSettings {
+                    psf: Psf::Gaussian { sigma_px: 1.0 },
+                    noise_grey_levels: 2.0,
+                    gamma,
+                    seed: k as u64,
+                    ..AnalyticSettings::default()
+                };
+                analytic::render(&camera, &camera_pose(), &scene, &settings).unwrap()
+            } else {
+                let settings = RenderSettings {
+                    defocus_sigma_px: 1.0,
+                    read_noise: 2.0,
+                    gamma,
+                    seed: k as u64,
+                    ..RenderSettings::clean()
+                };
+                render(&camera, &camera_pose(), &scene, &settings).unwrap()
+            };
+            (camera, r)
+        };
+        let linear: Vec<_> = (0..phases).map(|k| render_with(1.0, k)).collect();
+        let encoded: Vec<_> = (0..phases).map(|k| render_with(2.2, k)).collect();
+        let (_, on_linear) = measure(&mut detector, &linear);
+        let (raw, with_gamma) = measure_with(&mut detector, &encoded, &declared);
+        let (_, without) = measure(&mut detector, &encoded);
+        // The same fits, anchored a second time on the first's corners; and the worst even
+        // misfit (of the contrast) with and without the gamma declared.
+        let mut again = Errors::default();
+        let (mut even_declared, mut even_undeclared) = (0.0f64, 0.0f64);
         let worst_even = |fit: &digsight_vision::Refined| {
             fit.edges
                 .iter()
                 .map(|e| e.misfit_asymmetric / e.contrast)
                 .fold(0.0, f64::max)
         };
-        even_declared = even_declared.max(worst_even(&first));
-        let undeclared = refine_corners(&r.image, camera, &d, &RefineSettings::default()).unwrap();
-        even_undeclared = even_undeclared.max(worst_even(&undeclared));
+        for (camera, r) in &encoded {
+            let r: &Rendered = r;
+            let truth = r.truth_for(TagFamily::Tag36h11, 0).unwrap().corners;
+            let d = detector
+                .detect(&r.image)
+                .unwrap()
+                .into_iter()
+                .find(|d| d.id == 0)
+                .unwrap();
+            let first = refine_corners(&r.image, camera, &d, &declared).unwrap();
+            let mut anchored = d.clone();
+            anchored.corners = first.corners;
+            let second = refine_corners(&r.image, camera, &anchored, &declared).unwrap();
+            again.add(&second.corners, &truth);
+            even_declared = even_declared.max(worst_even(&first));
+            let undeclared =
+                refine_corners(&r.image, camera, &d, &RefineSettings::default()).unwrap();
+            even_undeclared = even_undeclared.max(worst_even(&undeclared));
+        }
+        let again = again.summary();
+        let renderer = if analytic_renderer {
+            "analytic"
+        } else {
+            "supersampling"
+        };
+        println!(
+            "{renderer} renderer, gamma 2.2 camera, 10 m, σ 1 px, {phases} phases: AprilTag RMS \
+             {:.3} px; linear camera refined {:.4} px; gamma declared {:.4} (outward {:+.4}), \
+             anchored again on its corners {:.4}, worst even misfit {:.4} of the contrast; \
+             undeclared {:.4} (outward {:+.4}), even misfit {:.4}",
+            raw.rms,
+            on_linear.rms,
+            with_gamma.rms,
+            with_gamma.outward,
+            again.rms,
+            even_declared,
+            without.rms,
+            without.outward,
+            even_undeclared
+        );
+        assert_eq!(with_gamma.found, phases, "{renderer}");
+        // Today's figure with a margin (a regression guard, not a target): 0.052 px measured
+        // on the analytic renderer.
+        assert!(
+            with_gamma.rms < 0.08,
+            "{renderer}: declared gamma {} px",
+            with_gamma.rms
+        );
+        assert!(
+            again.rms < 1.5 * on_linear.rms + 0.005,
+            "{renderer}: anchored again {} px against {} on a linear camera",
+            again.rms,
+            on_linear.rms
+        );
+        assert!(
+            without.outward.abs() > 3.0 * with_gamma.outward.abs(),
+            "{renderer}"
+        );
+        assert!(even_undeclared > 2.0 * even_declared, "{renderer}");
     }
-    let again = again.summary();
-    println!(
-        "gamma 2.2 camera, 10 m, σ 1 px, {phases} phases: AprilTag RMS {:.3} px; linear camera \
-         refined {:.4} px; gamma declared {:.4} (outward {:+.4}), anchored again on its corners \
-         {:.4}, worst even misfit {:.4} of the contrast; undeclared {:.4} (outward {:+.4}), even \
-         misfit {:.4}",
-        raw.rms,
-        on_linear.rms,
-        with_gamma.rms,
-        with_gamma.outward,
-        again.rms,
-        even_declared,
-        without.rms,
-        without.outward,
-        even_undeclared
-    );
-    assert_eq!(with_gamma.found, phases);
-    // Today's figure with a margin (a regression guard, not a target).
-    assert!(
-        with_gamma.rms < 0.08,
-        "declared gamma: {} px",
-        with_gamma.rms
-    );
-    assert!(
-        again.rms < 1.5 * on_linear.rms + 0.005,
-        "anchored again: {} px against {} on a linear camera",
-        again.rms,
-        on_linear.rms
-    );
-    assert!(without.outward.abs() > 3.0 * with_gamma.outward.abs());
-    assert!(even_undeclared > 2.0 * even_declared);
 }

@@ -83,18 +83,13 @@ fn fits_started_from_the_last_frame_reach_the_same_corners_for_less() {
     // every pixel iterated from the image alone. 3.5 and 10 m are thinned, 16 m is not.
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     let camera = paper_camera();
-    let every = RefineSettings {
-        thin_large_edges: false,
-        warm_start: false,
-        ..Default::default()
-    };
+    let every = every_pixel_from_the_image();
     let afresh = RefineSettings {
         warm_start: false,
         ..Default::default()
     };
     let warm = RefineSettings::default();
     let (mut worst, mut worst_sd) = (0.0f64, 0.0f64);
-    let cost = |r: &digsight_vision::Refined| r.edges.iter().map(|e| e.evaluations).sum::<usize>();
     println!("distance  yaw  slide | evaluations from the last frame / afresh");
     for distance in [3.5, 10.0, 16.0] {
         for yaw_deg in [0.0f64, 40.0] {
@@ -110,9 +105,9 @@ fn fits_started_from_the_last_frame_reach_the_same_corners_for_less() {
                         refine_corners_from(&r.image, &camera, d, &warm, start.as_ref()).unwrap();
                     let whole = refine_corners(&r.image, &camera, d, &every).unwrap();
                     if frame > 0 {
-                        warm_cost += cost(&from_last);
+                        warm_cost += evaluations(&from_last);
                         afresh_cost +=
-                            cost(&refine_corners(&r.image, &camera, d, &afresh).unwrap());
+                            evaluations(&refine_corners(&r.image, &camera, d, &afresh).unwrap());
                     }
                     let (corner, sd) = disagreement(&from_last, &whole);
                     worst = worst.max(corner);

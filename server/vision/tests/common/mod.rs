@@ -150,3 +150,19 @@ pub fn disagreement(a: &digsight_vision::Refined, b: &digsight_vision::Refined) 
         .fold(0.0, f64::max);
     (corner, sd)
 }
+
+/// Every pixel iterated and every frame fitted from its image alone: the reference that thinning
+/// and the warm start are held to.
+pub fn every_pixel_from_the_image() -> digsight_vision::RefineSettings {
+    digsight_vision::RefineSettings {
+        thin_large_edges: false,
+        warm_start: false,
+        ..Default::default()
+    }
+}
+
+/// The pixel evaluations a refinement took over its four edges: its cost, counted rather than
+/// timed, so the same on any machine.
+pub fn evaluations(r: &digsight_vision::Refined) -> usize {
+    r.edges.iter().map(|e| e.evaluations).sum()
+}
