@@ -72,8 +72,20 @@ fn main() {
     let calls = if testing { 1 } else { 50 };
     let mut rows: Vec<(String, (f64, f64))> = Vec::new();
     let pixel = RefineSettings::default();
-    for distance in [10.0, 5.0] {
+    // Through a distorted lens the pixels are mapped through anchors and the steps evaluated
+    // pixel by pixel (no step tables).
+    for (distance, distorted) in [(10.0, false), (5.0, false), (10.0, true)] {
         let (camera, pose, scene) = scene_at(distance);
+        let camera = if distorted {
+            common::distorted(&camera)
+        } else {
+            camera
+        };
+        let distance = if distorted {
+            format!("{distance} m (distorted lens)")
+        } else {
+            format!("{distance} m")
+        };
         let image = render(&camera, &pose, &scene, &RenderSettings::outdoor(7))
             .expect("a render")
             .image;
@@ -83,7 +95,7 @@ fn main() {
         let mut detector = Detector::new(DetectorSettings::default()).expect("a detector");
         let detection = detector.detect(&image).expect("a detection").remove(0);
         rows.push((
-            format!("detect, whole 1280×960 frame, {distance} m tag"),
+            format!("detect, whole 1280×960 frame, {distance} tag"),
             per_call(calls, || {
                 black_box(detector.detect(&image).expect("a detection"));
             }),
@@ -96,7 +108,7 @@ fn main() {
             tracker.plan(1.0 / 30.0, image.width(), image.height(), &detector)
         {
             rows.push((
-                format!("detect, the tracked region of a {distance} m tag"),
+                format!("detect, the tracked region of a {distance} tag"),
                 per_call(calls, || {
                     black_box(
                         detector
@@ -107,7 +119,7 @@ fn main() {
             ));
         }
         rows.push((
-            format!("refine one {distance} m tag, from the image"),
+            format!("refine one {distance} tag, from the image"),
             per_call(calls, || {
                 black_box(refine_corners(&image, &camera, &detection, &pixel).expect("a fit"));
             }),
@@ -117,7 +129,7 @@ fn main() {
             .expect("a fit")
             .start;
         rows.push((
-            format!("refine one {distance} m tag, from the last frame"),
+            format!("refine one {distance} tag, from the last frame"),
             per_call(calls, || {
                 black_box(
                     refine_corners_from(&image, &camera, &detection, &pixel, Some(&start))
@@ -126,21 +138,6 @@ fn main() {
             }),
         ));
     }
-    // Through a distorted lens the pixels are mapped through anchors and the steps evaluated
-    // pixel by pixel (no tables).
-    let (camera, pose, scene) = scene_at(10.0);
-    let lens = common::distorted(&camera);
-    let image = render(&lens, &pose, &scene, &RenderSettings::outdoor(7))
-        .expect("a render")
-        .image;
-    let mut detector = Detector::new(DetectorSettings::default()).expect("a detector");
-    let detection = detector.detect(&image).expect("a detection").remove(0);
-    rows.push((
-        "refine one 10 m tag through a distorted lens, from the image".to_string(),
-        per_call(calls, || {
-            black_box(refine_corners(&image, &lens, &detection, &pixel).expect("a fit"));
-        }),
-    ));
     println!("Rust heap allocations per call, steady state ({calls} calls after one):");
     println!("| stage | allocations | bytes |");
     println!("| --- | --- | --- |");
