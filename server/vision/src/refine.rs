@@ -90,6 +90,15 @@ pub struct RefineSettings {
     /// renderer, `tests/analytic_refinement.rs` hold the two within 5e-4 px) in fewer passes.
     /// `false` starts every frame afresh, for comparison.
     pub warm_start: bool,
+    /// Build the edge windows and the cells' geometry on the refined corners rather than the
+    /// detector's: the model places the black ring's inner step and the data ring's cells from
+    /// the corners it starts from, and a fit built on corners 0.6 px off keeps about 8 % of that
+    /// error (0.05 px on a gamma camera at 10 m, `tests/analytic_refinement.rs`). A fit that
+    /// ends more than 0.05 px from the corners it was built on is made again on its own; in a
+    /// sequence a tag that has not moved is built on the last frame's refined corners, which
+    /// usually saves the second fit. `false` builds on the detector's corners once, for
+    /// comparison.
+    pub anchor_on_refined: bool,
 }
 
 impl Default for RefineSettings {
@@ -105,6 +114,7 @@ impl Default for RefineSettings {
             pixel_model: true,
             thin_large_edges: true,
             warm_start: true,
+            anchor_on_refined: true,
         }
     }
 }
@@ -185,6 +195,18 @@ pub struct Refined {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitStart {
     edges: [EdgeStart; 4],
+    /// The detector's corners and the refined ones of that frame.
+    detected: [Point2<f64>; 4],
+    corners: [Point2<f64>; 4],
+}
+
+impl FitStart {
+    /// The corners to build this frame's fit on, if the tag has not moved since: the last
+    /// refined ones, which are nearer the truth than the detector's (whose error is what
+    /// `RefineSettings::anchor_on_refined` would otherwise take a second fit to shed).
+    fn anchor_for(&self, detected: &[Point2<f64>; 4]) -> Option<[Point2<f64>; 4]> {
+        (largest_move(&self.detected, detected) <= STILL_PX).then_some(self.corners)
+    }
 }
 
 /// The fits of one camera's tags in the last frame, by family and id: what a sequence of frames
@@ -338,6 +360,74 @@ pub fn refine_corners_from(
     settings: &RefineSettings,
     start: Option<&FitStart>,
 ) -> Result<Refined, RefineError> {
+    let anchor = start
+        .filter(|_| settings.anchor_on_refined)
+        .and_then(|s| s.anchor_for(&detection.corners))
+        .unwrap_or(detection.corners);
+    let mut refined = refine_from_anchor(image, camera, detection, &anchor, settings, start)?;
+    if settings.anchor_on_refined && needs_reanchoring(&refined, &anchor) {
+        // A failed second fit (a window moved off the image) leaves the first's, which is
+        // as good as the detector's corners allow.
+        if let Ok(mut again) = refine_from_anchor(
+            image,
+            camera,
+            detection,
+            &refined.corners,
+            settings,
+            Some(&refined.start),
+        ) {
+            for (e, first) in again.edges.iter_mut().zip(&refined.edges) {
+                e.evaluations += first.evaluations;
+            }
+            refined = again;
+        }
+    }
+    for (k, c) in refined.corners.iter().enumerate() {
+        if (c - detection.corners[k]).norm() > 2.0 * settings.max_shift_px {
+            return Err(RefineError::Edge {
+                edge: k,
+                reason: "the refined corner moved too far",
+            });
+        }
+    }
+    refined.start.detected = detection.corners;
+    refined.start.corners = refined.corners;
+    Ok(refined)
+}
+
+/// A fit that ends further than this (px) from the corners its windows and cell geometry were
+/// built on, and further than `REANCHOR_SIGMAS` of its own σ, is made again on its own corners
+/// (`RefineSettings::anchor_on_refined`): what it keeps of the anchor's error (about 8 %) is then
+/// under 0.004 px, or under a quarter of its noise. A noisy corner built on the last frame's
+/// refined corners therefore does not pay for a second fit to correct its noise.
+const REANCHOR_PX: f64 = 0.05;
+const REANCHOR_SIGMAS: f64 = 3.0;
+
+fn needs_reanchoring(refined: &Refined, anchor: &[Point2<f64>; 4]) -> bool {
+    (0..4).any(|k| {
+        let c = &refined.covariance;
+        let sigma = c[(2 * k, 2 * k)].max(c[(2 * k + 1, 2 * k + 1)]).sqrt();
+        (refined.corners[k] - anchor[k]).norm() > REANCHOR_PX.max(REANCHOR_SIGMAS * sigma)
+    })
+}
+
+fn largest_move(a: &[Point2<f64>; 4], b: &[Point2<f64>; 4]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p - q).norm())
+        .fold(0.0, f64::max)
+}
+
+/// One refinement with the edge windows, the cells' geometry and the edges' frames built on
+/// `anchor` (recorded pixels, AprilTag's order).
+fn refine_from_anchor(
+    image: &GrayImage,
+    camera: &CameraModel,
+    detection: &Detection,
+    anchor: &[Point2<f64>; 4],
+    settings: &RefineSettings,
+    start: Option<&FitStart>,
+) -> Result<Refined, RefineError> {
     let family = detection.family;
     let quiet_zone_cells = settings.quiet_zone_cells;
     if !(quiet_zone_cells.is_finite() && quiet_zone_cells > 0.0) {
@@ -347,7 +437,7 @@ pub fn refine_corners_from(
         return Err(RefineError::ReversedBorder(family));
     }
     let mut ideal = [Point2::origin(); 4];
-    for (i, c) in detection.corners.iter().enumerate() {
+    for (i, c) in anchor.iter().enumerate() {
         ideal[i] = camera
             .undistort_pixel(c)
             .map_err(|_| RefineError::Camera(i))?;
@@ -403,18 +493,12 @@ pub fn refine_corners_from(
     let edges: [EdgeFit; 4] = std::array::from_fn(|k| windows[k].fit);
     let start = FitStart {
         edges: std::array::from_fn(|k| windows[k].start),
+        detected: detection.corners,
+        corners: [Point2::origin(); 4],
     };
     let fitted: Vec<FittedEdge> = windows.into_iter().map(|w| w.edge).collect();
     let offsets: [Vector2<f64>; 4] = [0, 1, 2, 3].map(|k| fitted[k].offset);
     let corners = corners_from(&fitted, &offsets, camera)?;
-    for (k, c) in corners.iter().enumerate() {
-        if (c - detection.corners[k]).norm() > 2.0 * settings.max_shift_px {
-            return Err(RefineError::Edge {
-                edge: k,
-                reason: "the refined corner moved too far",
-            });
-        }
-    }
     // d corners / d (e0, e1) of each edge, by central differences: the intersection and the
     // distortion are smooth and cheap, the fit is not repeated.
     let mut jacobian = SMatrix::<f64, 8, 8>::zeros();

@@ -195,6 +195,7 @@ fn fits_started_from_the_last_frame_agree_on_analytic_renders() {
     let mut detector = Detector::new(DetectorSettings::default()).unwrap();
     let camera = paper_camera();
     let cold = every_pixel_from_the_image();
+    let warm_settings = on_the_detectors_corners();
     let (mut worst, mut worst_sd, mut warm_cost, mut cold_cost) = (0.0f64, 0.0f64, 0usize, 0usize);
     for (distance, psf) in [
         (3.5, Psf::Gaussian { sigma_px: 0.8 }),
@@ -213,21 +214,16 @@ fn fits_started_from_the_last_frame_agree_on_analytic_renders() {
                 };
                 let r = analytic::render(&camera, &camera_pose(), &scene, &settings).unwrap();
                 let d = &detector.detect(&r.image).unwrap()[0];
-                let warm = refine_corners_from(
-                    &r.image,
-                    &camera,
-                    d,
-                    &RefineSettings::default(),
-                    start.as_ref(),
-                )
-                .unwrap();
+                let warm =
+                    refine_corners_from(&r.image, &camera, d, &warm_settings, start.as_ref())
+                        .unwrap();
                 let whole = refine_corners(&r.image, &camera, d, &cold).unwrap();
                 let (corner, sd) = disagreement(&warm, &whole);
                 worst = worst.max(corner);
                 worst_sd = worst_sd.max(sd);
                 if frame > 0 {
                     warm_cost += evaluations(&warm);
-                    let afresh = refine_corners(&r.image, &camera, d, &RefineSettings::default());
+                    let afresh = refine_corners(&r.image, &camera, d, &warm_settings);
                     cold_cost += evaluations(&afresh.unwrap());
                 }
                 start = Some(warm.start);
@@ -252,11 +248,11 @@ fn fits_started_from_the_last_frame_agree_on_analytic_renders() {
 /// renderers' gamma sensors (the analytic one, and the supersampling one with its blur on the
 /// light before the response). Declared (`[refine] gamma = 2.2`) the edge fits see the light
 /// itself — on the same detection the refined corners are a linear camera's — but AprilTag works
-/// on the encoded grey levels and its corners come out 0.6 px off, and the refinement's window
-/// and ring geometry, built from them, carry about a tenth of that into the refined corners.
-/// Refined once more from the refined corners they are within 1.5× a linear camera's: that
-/// second anchoring is the next step for issue 15, not yet the default. Undeclared, the edge's
-/// profile is asymmetric and the tag comes out 0.3 px small, with an even misfit that says so.
+/// on the encoded grey levels and its corners come out 0.6 px off, and a fit built on them
+/// (its windows and ring geometry) carries about a tenth of that into the refined corners. Built
+/// again on its own corners (`RefineSettings::anchor_on_refined`, the default) it sheds it.
+/// Undeclared, the edge's profile is asymmetric and the tag comes out 0.3 px small, with an even
+/// misfit that says so.
 #[test]
 fn a_declared_gamma_keeps_a_gamma_cameras_corners() {
     use digsight_vision::render::{RenderSettings, Rendered, render};
@@ -266,6 +262,10 @@ fn a_declared_gamma_keeps_a_gamma_cameras_corners() {
     let declared = RefineSettings {
         gamma: 2.2,
         ..RefineSettings::default()
+    };
+    let declared_once = RefineSettings {
+        anchor_on_refined: false,
+        ..declared.clone()
     };
     for analytic_renderer in [true, false] {
         let render_with = |gamma: f64, k: usize| {
@@ -296,9 +296,8 @@ fn a_declared_gamma_keeps_a_gamma_cameras_corners() {
         let (_, on_linear) = measure(&mut detector, &linear);
         let (raw, with_gamma) = measure_with(&mut detector, &encoded, &declared);
         let (_, without) = measure(&mut detector, &encoded);
-        // The same fits, anchored a second time on the first's corners; and the worst even
-        // misfit (of the contrast) with and without the gamma declared.
-        let mut again = Errors::default();
+        let (_, once) = measure_with(&mut detector, &encoded, &declared_once);
+        // The worst even misfit (of the contrast) with and without the gamma declared.
         let (mut even_declared, mut even_undeclared) = (0.0f64, 0.0f64);
         let worst_even = |fit: &digsight_vision::Refined| {
             fit.edges
@@ -308,24 +307,18 @@ fn a_declared_gamma_keeps_a_gamma_cameras_corners() {
         };
         for (camera, r) in &encoded {
             let r: &Rendered = r;
-            let truth = r.truth_for(TagFamily::Tag36h11, 0).unwrap().corners;
             let d = detector
                 .detect(&r.image)
                 .unwrap()
                 .into_iter()
                 .find(|d| d.id == 0)
                 .unwrap();
-            let first = refine_corners(&r.image, camera, &d, &declared).unwrap();
-            let mut anchored = d.clone();
-            anchored.corners = first.corners;
-            let second = refine_corners(&r.image, camera, &anchored, &declared).unwrap();
-            again.add(&second.corners, &truth);
-            even_declared = even_declared.max(worst_even(&first));
+            let fit = refine_corners(&r.image, camera, &d, &declared).unwrap();
+            even_declared = even_declared.max(worst_even(&fit));
             let undeclared =
                 refine_corners(&r.image, camera, &d, &RefineSettings::default()).unwrap();
             even_undeclared = even_undeclared.max(worst_even(&undeclared));
         }
-        let again = again.summary();
         let renderer = if analytic_renderer {
             "analytic"
         } else {
@@ -334,31 +327,32 @@ fn a_declared_gamma_keeps_a_gamma_cameras_corners() {
         println!(
             "{renderer} renderer, gamma 2.2 camera, 10 m, σ 1 px, {phases} phases: AprilTag RMS \
              {:.3} px; linear camera refined {:.4} px; gamma declared {:.4} (outward {:+.4}), \
-             anchored again on its corners {:.4}, worst even misfit {:.4} of the contrast; \
-             undeclared {:.4} (outward {:+.4}), even misfit {:.4}",
+             built on the detector's corners only {:.4}, worst even misfit {:.4} of the \
+             contrast; undeclared {:.4} (outward {:+.4}), even misfit {:.4}",
             raw.rms,
             on_linear.rms,
             with_gamma.rms,
             with_gamma.outward,
-            again.rms,
+            once.rms,
             even_declared,
             without.rms,
             without.outward,
             even_undeclared
         );
         assert_eq!(with_gamma.found, phases, "{renderer}");
-        // Today's figure with a margin (a regression guard, not a target): 0.052 px measured
-        // on the analytic renderer.
+        // Measured 0.0136 / 0.0288 px declared against 0.0090 / 0.0261 on a linear camera
+        // (analytic / supersampling), and 0.052 / 0.060 built on the detector's corners only.
         assert!(
-            with_gamma.rms < 0.08,
-            "{renderer}: declared gamma {} px",
-            with_gamma.rms
+            with_gamma.rms < 1.6 * on_linear.rms + 0.003,
+            "{renderer}: declared gamma {} px against {} on a linear camera",
+            with_gamma.rms,
+            on_linear.rms
         );
         assert!(
-            again.rms < 1.5 * on_linear.rms + 0.005,
-            "{renderer}: anchored again {} px against {} on a linear camera",
-            again.rms,
-            on_linear.rms
+            once.rms > 1.5 * with_gamma.rms,
+            "{renderer}: built on the detector's corners {} px, on the refined ones {}",
+            once.rms,
+            with_gamma.rms
         );
         assert!(
             without.outward.abs() > 3.0 * with_gamma.outward.abs(),
@@ -366,4 +360,110 @@ fn a_declared_gamma_keeps_a_gamma_cameras_corners() {
         );
         assert!(even_undeclared > 2.0 * even_declared, "{renderer}");
     }
+}
+
+/// A still tag in a sequence (fresh noise only, the benchmark's case) is built on the last
+/// frame's refined corners (`RefineSettings::anchor_on_refined` with the warm start): what it
+/// keeps of the detector's error is then gone without a second fit each frame. Blur σ 2 px,
+/// where AprilTag's corners are 0.15 px off and a fit built on them keeps a tenth of that.
+#[test]
+fn a_still_tag_is_built_on_its_last_refined_corners() {
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let scene = tilted_scene_at_10_m();
+    let once = on_the_detectors_corners();
+    let anchored = RefineSettings::default();
+    let frames = 5u64;
+    let (mut standing_once, mut standing_cold, mut standing_warm) =
+        (Errors::default(), Errors::default(), Errors::default());
+    let (mut cold_cost, mut warm_cost, mut once_cost) = (0usize, 0usize, 0usize);
+    for k in [0, 5, 10, 15] {
+        let camera = phased_camera(k);
+        let linear = analytic::render_linear(
+            &camera,
+            &camera_pose(),
+            &scene,
+            &AnalyticSettings {
+                psf: Psf::Gaussian { sigma_px: 2.0 },
+                ..AnalyticSettings::default()
+            },
+        )
+        .unwrap();
+        let mut start = None;
+        let mut sums = [[Vector2::zeros(); 4]; 3];
+        let mut truth = None;
+        for frame in 0..frames {
+            let settings = AnalyticSettings {
+                noise_grey_levels: 2.0,
+                seed: 1000 * k as u64 + frame,
+                ..AnalyticSettings::default()
+            };
+            let r = analytic::expose(&linear, &settings).unwrap();
+            let t = r.truth_for(TagFamily::Tag36h11, 0).unwrap().corners;
+            let d = &detector.detect(&r.image).unwrap()[0];
+            let fits = [
+                refine_corners(&r.image, &camera, d, &once).unwrap(),
+                refine_corners(&r.image, &camera, d, &anchored).unwrap(),
+                refine_corners_from(&r.image, &camera, d, &anchored, start.as_ref()).unwrap(),
+            ];
+            if frame > 0 {
+                once_cost += evaluations(&fits[0]);
+                cold_cost += evaluations(&fits[1]);
+                warm_cost += evaluations(&fits[2]);
+            }
+            for (sum, fit) in sums.iter_mut().zip(&fits) {
+                for c in 0..4 {
+                    sum[c] += fit.corners[c] - t[c];
+                }
+            }
+            start = Some(fits[2].start);
+            truth = Some(t);
+        }
+        // Each way's mean over the frames: what a static camera keeps.
+        let truth = truth.unwrap();
+        for (errors, sum) in [&mut standing_once, &mut standing_cold, &mut standing_warm]
+            .into_iter()
+            .zip(&sums)
+        {
+            let mean: [_; 4] = std::array::from_fn(|c| truth[c] + sum[c] / frames as f64);
+            errors.add(&mean, &truth);
+        }
+    }
+    let (once, cold, warm) = (
+        standing_once.summary(),
+        standing_cold.summary(),
+        standing_warm.summary(),
+    );
+    let (cold_ratio, once_ratio) = (
+        warm_cost as f64 / cold_cost as f64,
+        warm_cost as f64 / once_cost as f64,
+    );
+    println!(
+        "still tag, analytic σ 2 px, {frames} frames × 4 phases, standing RMS: built on the \
+         detector's corners {:.4} px, built again on its own {:.4}, on the last frame's {:.4}; \
+         evaluations on the last frame's / built again {cold_ratio:.2}, / built once {once_ratio:.2}",
+        once.rms, cold.rms, warm.rms
+    );
+    // Measured 0.0250 → 0.0119 px both ways, at 0.45 of the cost of building twice and 0.80
+    // of building once (the last frame's corners are a better start too).
+    assert!(
+        cold.rms < 0.6 * once.rms,
+        "{} against {}",
+        cold.rms,
+        once.rms
+    );
+    assert!(
+        warm.rms < 0.6 * once.rms,
+        "{} against {}",
+        warm.rms,
+        once.rms
+    );
+    // Counted, not timed.
+    assert!(
+        cold_ratio < 0.6,
+        "{cold_ratio:.2} of the cost of building twice"
+    );
+    assert!(
+        once_ratio < 0.95,
+        "{once_ratio:.2} of the cost of building once"
+    );
 }

@@ -152,11 +152,23 @@ pub fn disagreement(a: &digsight_vision::Refined, b: &digsight_vision::Refined) 
 }
 
 /// Every pixel iterated and every frame fitted from its image alone: the reference that thinning
-/// and the warm start are held to.
+/// and the warm start are held to. Both are built on the detector's corners alone
+/// ([`on_the_detectors_corners`]), so that they fit the same model.
 pub fn every_pixel_from_the_image() -> digsight_vision::RefineSettings {
     digsight_vision::RefineSettings {
         thin_large_edges: false,
         warm_start: false,
+        ..on_the_detectors_corners()
+    }
+}
+
+/// The default refinement, its fits built on the detector's corners once
+/// (`anchor_on_refined = false`): where a fit starts must not change its minimum, but the
+/// corners it is built on do, a little (`tests/analytic_refinement.rs`), so comparisons of
+/// starts hold the anchor fixed.
+pub fn on_the_detectors_corners() -> digsight_vision::RefineSettings {
+    digsight_vision::RefineSettings {
+        anchor_on_refined: false,
         ..Default::default()
     }
 }
