@@ -1585,9 +1585,12 @@ const PIXEL_RIPPLE: Ripple = Ripple {
     decay_per_px2: 1.0,
 };
 /// ...a soft edge on small cells, where the inner ring's and the quiet zone's blurred steps reach
-/// the edge and their tails are the wrong shape: K·σ·(σ / cell)², 0.016–0.026 px at σ 2 on
-/// 10-px cells, 0.05–0.13 on 5-px cells, 0.01 at σ 1.1 on 5-px cells...
-const SOFT_GAIN: f64 = 0.3;
+/// the edge and their tails are the wrong shape: K·σ·(σ / cell)². Measured on fits built on
+/// their own corners (`RefineSettings::anchor_on_refined`; built on AprilTag's, the detector's
+/// error came on top): 0.008–0.019 px at σ 2 on 10-px cells and 0.047–0.13 on 5-px cells
+/// (Gaussian to box, analytic renders, `tests/standing_error.rs`), 0.037 px at σ 2 on 6.7-px
+/// cells (outdoor renders at 15 m, `tests/corner_refinement.rs`)...
+const SOFT_GAIN: f64 = 0.2;
 /// ...and the asymmetric (even) misfit, as the edge move that would explain it: misfit over the
 /// edge's steepest gradient. A blurred step less its mid-level is odd about the edge for any
 /// symmetric PSF, so a blur of the wrong shape leaves an odd residual and no bias (the defocus
