@@ -360,12 +360,19 @@ pub fn refine_corners_from(
     settings: &RefineSettings,
     start: Option<&FitStart>,
 ) -> Result<Refined, RefineError> {
-    let anchor = start
+    let last_corners = start
         .filter(|_| settings.anchor_on_refined)
-        .and_then(|s| s.anchor_for(&detection.corners))
-        .unwrap_or(detection.corners);
+        .and_then(|s| s.anchor_for(&detection.corners));
+    let anchor = last_corners.unwrap_or(detection.corners);
     let mut refined = refine_from_anchor(image, camera, detection, &anchor, settings, start)?;
-    if settings.anchor_on_refined && needs_reanchoring(&refined, &anchor) {
+    // Last frame's corners carry noise of their own, as large as this fit's: the two differ
+    // by √2 of it with nothing to correct.
+    let anchor_noise = if last_corners.is_some() {
+        2f64.sqrt()
+    } else {
+        1.0
+    };
+    if settings.anchor_on_refined && needs_reanchoring(&refined, &anchor, anchor_noise) {
         // A failed second fit (a window moved off the image) leaves the first's, which is
         // as good as the detector's corners allow.
         if let Ok(mut again) = refine_from_anchor(
@@ -396,18 +403,22 @@ pub fn refine_corners_from(
 }
 
 /// A fit that ends further than this (px) from the corners its windows and cell geometry were
-/// built on, and further than `REANCHOR_SIGMAS` of its own σ, is made again on its own corners
+/// built on, and further than `REANCHOR_SIGMAS` of its own σ (times `anchor_noise`, the
+/// difference's σ in units of the fit's), is made again on its own corners
 /// (`RefineSettings::anchor_on_refined`): what it keeps of the anchor's error (about 8 %) is then
-/// under 0.004 px, or under a quarter of its noise. A noisy corner built on the last frame's
-/// refined corners therefore does not pay for a second fit to correct its noise.
+/// under 0.004 px, or under a third of its noise. A noisy corner built on the last frame's
+/// refined corners therefore does not pay for a second fit to correct its noise: on outdoor
+/// frames of a still board (σ 0.07 px) 22 % of its tags were fitted twice at 3σ without that
+/// √2.
 const REANCHOR_PX: f64 = 0.05;
 const REANCHOR_SIGMAS: f64 = 3.0;
 
-fn needs_reanchoring(refined: &Refined, anchor: &[Point2<f64>; 4]) -> bool {
+fn needs_reanchoring(refined: &Refined, anchor: &[Point2<f64>; 4], anchor_noise: f64) -> bool {
     (0..4).any(|k| {
         let c = &refined.covariance;
         let sigma = c[(2 * k, 2 * k)].max(c[(2 * k + 1, 2 * k + 1)]).sqrt();
-        (refined.corners[k] - anchor[k]).norm() > REANCHOR_PX.max(REANCHOR_SIGMAS * sigma)
+        (refined.corners[k] - anchor[k]).norm()
+            > REANCHOR_PX.max(REANCHOR_SIGMAS * anchor_noise * sigma)
     })
 }
 

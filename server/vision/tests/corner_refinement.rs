@@ -303,3 +303,37 @@ fn refine_detections_drops_tags_cut_by_the_border_and_keeps_unmodelled_families(
     assert!(not_refined.iter().any(|n| n.id == 5 && !n.dropped));
     assert!(not_refined.iter().any(|n| n.id == 2 && n.dropped));
 }
+
+#[test]
+fn a_still_tag_on_noisy_frames_is_seldom_fitted_twice() {
+    // Built on the last frame's refined corners (`RefineSettings::anchor_on_refined`), a still
+    // tag's fit moves from them by its noise and that of the last frame's fit: no reason to fit
+    // again. Outdoor renders (σ about 0.07 px a corner), the tag still, fresh noise each frame:
+    // the cost against fits built once on the detector's corners, both from the last frame.
+    let mut detector = Detector::new(DetectorSettings::default()).unwrap();
+    let camera = paper_camera();
+    let once = on_the_detectors_corners();
+    let anchored = RefineSettings::default();
+    let (mut anchored_cost, mut once_cost) = (0usize, 0usize);
+    for (distance, yaw_deg) in [(5.0, 0.0f64), (10.0, 30.0), (15.0, 0.0)] {
+        let scene = board_ahead(tag36h11(0, 0.46), distance, yaw_deg.to_radians());
+        let (mut start_anchored, mut start_once) = (None, None);
+        for frame in 0..8u64 {
+            let r = render_ahead(&scene, &RenderSettings::outdoor(100 + frame));
+            let d = &detector.detect(&r.image).unwrap()[0];
+            let a = refine_corners_from(&r.image, &camera, d, &anchored, start_anchored.as_ref())
+                .unwrap();
+            let o = refine_corners_from(&r.image, &camera, d, &once, start_once.as_ref()).unwrap();
+            if frame > 0 {
+                anchored_cost += evaluations(&a);
+                once_cost += evaluations(&o);
+            }
+            start_anchored = Some(a.start);
+            start_once = Some(o.start);
+        }
+    }
+    let ratio = anchored_cost as f64 / once_cost as f64;
+    println!("still tag, outdoor renders: {ratio:.2} of the evaluations of fits built once");
+    // Counted, not timed. Measured 1.00; 1.31 when the test ignored the last fit's own noise.
+    assert!(ratio < 1.15, "{ratio:.2}");
+}
