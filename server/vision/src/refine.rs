@@ -94,10 +94,10 @@ pub struct RefineSettings {
     /// detector's: the model places the black ring's inner step and the data ring's cells from
     /// the corners it starts from, and a fit built on corners 0.6 px off keeps about 8 % of that
     /// error (0.05 px on a gamma camera at 10 m, `tests/analytic_refinement.rs`). A fit that
-    /// ends more than 0.05 px from the corners it was built on is made again on its own; in a
-    /// sequence a tag that has not moved is built on the last frame's refined corners, which
-    /// usually saves the second fit. `false` builds on the detector's corners once, for
-    /// comparison.
+    /// ends more than 0.05 px and 3σ from the corners it was built on is made again on its own
+    /// (`needs_reanchoring`); in a sequence a tag that has not moved is built on the last
+    /// frame's refined corners, which usually saves the second fit. `false` builds on the
+    /// detector's corners once, for comparison.
     pub anchor_on_refined: bool,
 }
 
@@ -397,8 +397,6 @@ pub fn refine_corners_from(
             });
         }
     }
-    refined.start.detected = detection.corners;
-    refined.start.corners = refined.corners;
     Ok(refined)
 }
 
@@ -502,14 +500,15 @@ fn refine_from_anchor(
         .collect();
     let windows = results.into_iter().collect::<Result<Vec<_>, _>>()?;
     let edges: [EdgeFit; 4] = std::array::from_fn(|k| windows[k].fit);
-    let start = FitStart {
-        edges: std::array::from_fn(|k| windows[k].start),
-        detected: detection.corners,
-        corners: [Point2::origin(); 4],
-    };
+    let edge_starts = std::array::from_fn(|k| windows[k].start);
     let fitted: Vec<FittedEdge> = windows.into_iter().map(|w| w.edge).collect();
     let offsets: [Vector2<f64>; 4] = [0, 1, 2, 3].map(|k| fitted[k].offset);
     let corners = corners_from(&fitted, &offsets, camera)?;
+    let start = FitStart {
+        edges: edge_starts,
+        detected: detection.corners,
+        corners,
+    };
     // d corners / d (e0, e1) of each edge, by central differences: the intersection and the
     // distortion are smooth and cheap, the fit is not repeated.
     let mut jacobian = SMatrix::<f64, 8, 8>::zeros();
