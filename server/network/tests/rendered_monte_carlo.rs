@@ -17,12 +17,14 @@
 //!   phases, as frames of a working excavator do. The truth moves with it.
 
 use digsight_network::{Frame, Network, NodeId, SolveSettings, chi_square_quantile, solve};
+use digsight_vision::render::analytic::{self, AnalyticSettings, Psf};
 use digsight_vision::render::placement::{facing, look_at};
 use digsight_vision::render::{PlacedMarker, RenderSettings, Scene, render};
 use digsight_vision::{
     CameraModel, Detection, Detector, DetectorSettings, MarkerBoard, RefineSettings, TagFamily,
     refine_detections,
 };
+use image::GrayImage;
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -118,15 +120,8 @@ impl Reference {
         }
     }
 
-    /// Renders both cameras for the machine at (cab, dipper) and detects and refines their tags.
-    fn observe(
-        &self,
-        cab: &Isometry3<f64>,
-        dipper: &Isometry3<f64>,
-        seed: u64,
-        detector: &mut Detector,
-    ) -> [Vec<Detection>; 2] {
-        let scene = Scene {
+    fn scene(&self, dipper: &Isometry3<f64>) -> Scene {
+        Scene {
             markers: vec![
                 self.benchmark.clone(),
                 PlacedMarker {
@@ -134,22 +129,41 @@ impl Reference {
                     pose: *dipper,
                 },
             ],
-        };
+        }
+    }
+
+    /// Renders both cameras for the machine at (cab, dipper) on the outdoor renders and detects
+    /// and refines their tags.
+    fn observe(
+        &self,
+        cab: &Isometry3<f64>,
+        dipper: &Isometry3<f64>,
+        seed: u64,
+        detector: &mut Detector,
+    ) -> [Vec<Detection>; 2] {
+        let scene = self.scene(dipper);
         let camera = camera_model();
         [0, 1].map(|i| {
             let pose = cab * self.t_cab_camera[i];
             let settings = RenderSettings::outdoor(seed * 2 + i as u64);
             let image = render(&camera, &pose, &scene, &settings).unwrap().image;
-            let mut found = detector.detect(&image).unwrap();
-            let not_refined =
-                refine_detections(&image, &camera, &mut found, &RefineSettings::default());
-            // Kept unrefined, they would fall back to the solve's σ_u; none do in these scenes,
-            // and the σ_u measurement below must see refined corners only.
-            assert!(not_refined.iter().all(|n| n.dropped), "{not_refined:?}");
-            found
+            detect_and_refine(&image, detector)
         })
     }
+}
 
+/// AprilTag's tags in `image`, each refined by the edge model.
+fn detect_and_refine(image: &GrayImage, detector: &mut Detector) -> Vec<Detection> {
+    let camera = camera_model();
+    let mut found = detector.detect(image).unwrap();
+    let not_refined = refine_detections(image, &camera, &mut found, &RefineSettings::default());
+    // Kept unrefined, they would fall back to the solve's σ_u; none do in these scenes, and the
+    // σ_u measurement below must see refined corners only.
+    assert!(not_refined.iter().all(|n| n.dropped), "{not_refined:?}");
+    found
+}
+
+impl Reference {
     /// σ_u by fig. 11's method: the static reference scene rendered again and again.
     fn measure_sigma_u(&self) -> f64 {
         let runs: Vec<[Vec<Detection>; 2]> = (0..SIGMA_RENDERS)
@@ -317,7 +331,7 @@ fn run(layout: Layout, distance: f64) -> Outcome {
 }
 
 /// How far under the NEES band's bottom a conservative covariance may sit (see its use).
-const CONSERVATIVE_FRACTION: f64 = 0.7;
+const CONSERVATIVE_FRACTION: f64 = 0.9;
 
 #[test]
 fn observed_errors_match_the_reported_covariance() {
@@ -353,11 +367,12 @@ fn observed_errors_match_the_reported_covariance() {
                     o.lost
                 ));
             }
-            // Over-confidence is held to the band. Below it, down to 70 % of its bottom: the
+            // Over-confidence is held to the band. Below it, down to 90 % of its bottom: the
             // corners' covariance carries their standing error as a bound (issue 15,
-            // `vision/tests/standing_error.rs`), which on these outdoor renders over-states it
-            // (corners' NEES/8 0.57–1.06, `corner_covariance.rs`); measured 2026-12: 2.07–2.29,
-            // σz reported 1.1–1.3× the observed. Tightening the bound is open work.
+            // `vision/tests/standing_error.rs`), whose soft-edge term over-states a Gaussian
+            // blur's at 15 m (0.04 px against ≤ 0.015 observed); measured 2026-12-25: 2.52–2.78,
+            // σz reported 1.0–1.05× the observed (2.09–2.41 while noise passed for asymmetric
+            // misfit, `coherent_misfit`).
             let lowest = CONSERVATIVE_FRACTION * o.band.0;
             if !(lowest..=o.band.1).contains(&r.mean_nees) {
                 failures.push(format!(
@@ -375,3 +390,174 @@ fn observed_errors_match_the_reported_covariance() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// The error of the stick marker's world position solved from `seen` (the refined tags of both
+/// cameras) and its reported covariance; None when the stick was left unobserved.
+fn solve_stick(
+    reference: &Reference,
+    seen: &[Vec<Detection>; 2],
+    dipper: &Isometry3<f64>,
+) -> Option<Sample> {
+    let mut frame = Frame::new();
+    for (c, detections) in seen.iter().enumerate() {
+        frame
+            .add_detections(&reference.net, reference.cameras[c], detections)
+            .unwrap();
+    }
+    let solution = solve(&reference.net, &frame, &SolveSettings::default()).expect("a solution");
+    solution
+        .point(reference.dipper, &Point3::origin())
+        .map(|(p, cov)| (p.coords - dipper.translation.vector, cov))
+}
+
+/// How issue 15's checker images a static scene: clean frames (Gaussian blur 0.6 px, noise σ 2
+/// grey levels, no JPEG) from either renderer.
+#[derive(Clone, Copy, Debug)]
+enum Imaging {
+    /// The supersampling renderer, blur applied to the pixels (`RenderSettings::sharp`).
+    Supersampled,
+    /// The analytic renderer: exact area coverage through the Gaussian, noise after.
+    Analytic,
+}
+
+/// Machine poses per row of the static test, and noise draws of each: the camera keeps a pose's
+/// sub-pixel phases, and so its corners' standing error, through all of its draws.
+const STATIC_POSES: u64 = 20;
+const STATIC_DRAWS: u64 = 10;
+
+/// The stick marker's errors over [`STATIC_DRAWS`] fresh-noise frames of one static pose.
+fn static_pose(
+    reference: &Reference,
+    imaging: Imaging,
+    pose: u64,
+    detector: &mut Detector,
+) -> Vec<Option<Sample>> {
+    let mut rng = StdRng::seed_from_u64(50_000 + pose);
+    let cab = displaced(&reference.cab, &mut rng, 0.01, 0.0005);
+    let dipper = displaced(&reference.dipper_pose, &mut rng, 0.02, 0.002);
+    let scene = reference.scene(&dipper);
+    let camera = camera_model();
+    let views = [0, 1].map(|i| cab * reference.t_cab_camera[i]);
+    let analytic_settings = AnalyticSettings {
+        psf: Psf::Gaussian { sigma_px: 0.6 },
+        noise_grey_levels: 2.0,
+        ..AnalyticSettings::default()
+    };
+    let linear = matches!(imaging, Imaging::Analytic).then(|| {
+        views.map(|v| analytic::render_linear(&camera, &v, &scene, &analytic_settings).unwrap())
+    });
+    (0..STATIC_DRAWS)
+        .map(|draw| {
+            let seed = (pose * STATIC_DRAWS + draw) * 2;
+            let seen = [0, 1].map(|i| {
+                let image = match &linear {
+                    Some(linear) => {
+                        let exposure = AnalyticSettings {
+                            seed: seed + i as u64,
+                            ..analytic_settings
+                        };
+                        analytic::expose(&linear[i], &exposure).unwrap().image
+                    }
+                    None => {
+                        let settings = RenderSettings::sharp(seed + i as u64);
+                        render(&camera, &views[i], &scene, &settings).unwrap().image
+                    }
+                };
+                detect_and_refine(&image, detector)
+            });
+            solve_stick(reference, &seen, &dipper)
+        })
+        .collect()
+}
+
+/// The 3σ-equivalent gate of a 3-dof NEES: the χ² quantile of a normal's ±3σ, 99.73 %.
+const THREE_SIGMA_PROBABILITY: f64 = 0.9973;
+
+/// Issue 15's static case: a benchmark camera that never moves keeps its corners' standing error
+/// in every frame, so the reported covariance must cover it there too, on both renderers. The
+/// frames of one pose share that error, so the mean NEES's spread comes from the poses' means:
+/// its 95 % interval is the mean ± 1.96 standard errors of the [`STATIC_POSES`] pose means, and a
+/// right covariance puts 3 inside it.
+#[test]
+fn static_scenes_on_both_renderers_match_the_reported_covariance() {
+    let gate = chi_square_quantile(3.0, THREE_SIGMA_PROBABILITY);
+    println!(
+        "static scenes, clean frames: {STATIC_POSES} machine poses × {STATIC_DRAWS} noise draws a row; NEES of the stick marker's world position"
+    );
+    println!(
+        "renderer      layout  distance | 1σ z predicted  observed | mean NEES  95 % interval   | in the 3σ gate ({gate:.2}) | lost"
+    );
+    let mut failures = Vec::new();
+    for imaging in [Imaging::Analytic, Imaging::Supersampled] {
+        for layout in [Layout::A, Layout::B] {
+            for distance in DISTANCES {
+                let reference = Reference::new(layout, distance);
+                let poses: Vec<Vec<Option<Sample>>> = (0..STATIC_POSES)
+                    .into_par_iter()
+                    .map_init(detector, |det, pose| {
+                        static_pose(&reference, imaging, pose, det)
+                    })
+                    .collect();
+                let solved: Vec<Sample> = poses.iter().flatten().flatten().copied().collect();
+                let lost = (STATIC_POSES * STATIC_DRAWS) as usize - solved.len();
+                let nees = |(e, c): &Sample| (e.transpose() * c.try_inverse().unwrap() * e)[0];
+                let pose_means: Vec<f64> = poses
+                    .iter()
+                    .map(|p| {
+                        let n: Vec<f64> = p.iter().flatten().map(nees).collect();
+                        n.iter().sum::<f64>() / n.len().max(1) as f64
+                    })
+                    .collect();
+                let m = pose_means.iter().sum::<f64>() / pose_means.len() as f64;
+                let sd = (pose_means.iter().map(|x| (x - m).powi(2)).sum::<f64>()
+                    / (pose_means.len() as f64 - 1.0))
+                    .sqrt();
+                let half = 1.96 * sd / (pose_means.len() as f64).sqrt();
+                let inside = solved.iter().filter(|s| nees(s) <= gate).count() as f64
+                    / solved.len().max(1) as f64;
+                let c = Consistency::of(&solved);
+                println!(
+                    "{imaging:13?} {layout:?}      {distance:5.1} m  | {:10.3} cm {:7.3} cm | {:9.3}  [{:.3}, {:.3}] | {:6.2} %                | {lost}",
+                    c.predicted_z * 100.0,
+                    c.observed_z * 100.0,
+                    m,
+                    m - half,
+                    m + half,
+                    100.0 * inside
+                );
+                let row = format!("{imaging:?} {layout:?} {distance} m");
+                if lost > 0 {
+                    failures.push(format!("{row}: the stick was lost in {lost} frames"));
+                }
+                // Over-confidence is held to the interval, and to the 3σ gate's share.
+                if m - half > 3.0 {
+                    failures.push(format!(
+                        "{row}: mean NEES {m:.3} ± {half:.3}: the covariance is over-confident"
+                    ));
+                }
+                if inside < THREE_SIGMA_PROBABILITY {
+                    failures.push(format!(
+                        "{row}: {:.2} % of frames inside the 3σ gate",
+                        100.0 * inside
+                    ));
+                }
+                // The conservative side is not yet where it should be, and is held only against
+                // getting worse: the standing error is a bound (issue 15), set for images
+                // blurred after they were sampled (the pixel model's phase ripple, 0.025 px at
+                // σ 0.6, `refine.rs` PIXEL_RIPPLE), which the analytic renderer's smooth optics
+                // are not — its corners are 5–10× better than that. Measured 2026-12-25: mean
+                // NEES 0.025–0.075 on the analytic renderer (σz reported 9–14× the observed),
+                // 0.90–2.78 on the supersampling one.
+                if m + half < STATIC_CONSERVATIVE_NEES {
+                    failures.push(format!(
+                        "{row}: mean NEES {m:.3} ± {half:.3}, more conservative than {STATIC_CONSERVATIVE_NEES}"
+                    ));
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// The lowest mean NEES the static test accepts, a guard against regression (see its use).
+const STATIC_CONSERVATIVE_NEES: f64 = 0.015;

@@ -1522,7 +1522,7 @@ fn conclude(
     let inflation = model.inflation(&residuals);
     let cov = at.h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
-    let misfit = coherent_misfit(&residuals, p[6].exp());
+    let misfit = coherent_misfit(&residuals, p[6].exp(), inflation);
     let standing_px = standing_error_px(&misfit, contrast, sigma, g.cell_across, model.ripple());
     // Background minus white at the edge's ends (it is linear along the edge), against its
     // standard error and the fraction of the contrast that would not matter.
@@ -1621,9 +1621,15 @@ struct Misfit {
 /// across the edge all along it; noise, and a phase ripple that changes along the edge, average
 /// out of the edge's position and out of bins along it alike. Per bin of offset across the
 /// fitted edge: the mean residual, paired with its mirror bin into odd and even parts, each
-/// squared less its noise (the bins' own variances over their counts), weighted by the edge's
-/// gradient there.
-fn coherent_misfit(residuals: &[Residual], sigma: f64) -> Misfit {
+/// squared less its noise (the bins' own variances over their counts, times `inflation` for
+/// residuals correlated over neighbouring pixels), weighted by the edge's gradient there.
+///
+/// Each part is a sum of squares less their expected noise, so noise alone leaves it scattered
+/// about zero by its standard error, and the square root of its positive half would report
+/// structure where there is none (0.2–0.5 grey levels at noise 8 on the outdoor renders, a
+/// standing error of 0.02–0.03 px that repeated frames show is not there). A part counts only
+/// when it exceeds [`MISFIT_SIGNIFICANCE`] standard errors, and then at its full estimate.
+fn coherent_misfit(residuals: &[Residual], sigma: f64, inflation: f64) -> Misfit {
     let half_bins = ((MISFIT_REACH_SIGMA * sigma + 1.0) / MISFIT_BIN_PX).ceil() as usize;
     let reach = half_bins as f64 * MISFIT_BIN_PX;
     let bins = 2 * half_bins;
@@ -1640,10 +1646,10 @@ fn coherent_misfit(residuals: &[Residual], sigma: f64) -> Misfit {
     let stats = |b: usize| {
         let n = count[b] as f64;
         let mean = sum[b] / n;
-        let variance = (sum_sq[b] / n - mean * mean).max(0.0) / (n - 1.0);
+        let variance = inflation * (sum_sq[b] / n - mean * mean).max(0.0) / (n - 1.0);
         (mean, variance)
     };
-    let (mut odd, mut even, mut weight) = (0.0, 0.0, 0.0);
+    let (mut odd, mut even, mut weight) = (Excess::default(), Excess::default(), 0.0);
     for b in half_bins..bins {
         let mirror = bins - 1 - b;
         if count[b] < 2 || count[mirror] < 2 {
@@ -1653,20 +1659,41 @@ fn coherent_misfit(residuals: &[Residual], sigma: f64) -> Misfit {
         let centre = (b as f64 + 0.5) * MISFIT_BIN_PX - reach;
         let w = (-0.5 * (centre / sigma).powi(2)).exp();
         let noise = (v1 + v2) / 4.0;
-        odd += w * ((0.5 * (m1 - m2)).powi(2) - noise);
-        even += w * ((0.5 * (m1 + m2)).powi(2) - noise);
+        odd.add(w, 0.5 * (m1 - m2), noise);
+        even.add(w, 0.5 * (m1 + m2), noise);
         weight += w;
     }
-    let rms = |x: f64| {
-        if weight > 0.0 {
-            (x / weight).max(0.0).sqrt()
-        } else {
-            0.0
-        }
-    };
     Misfit {
-        odd: rms(odd),
-        even: rms(even),
+        odd: odd.rms(weight),
+        even: even.rms(weight),
+    }
+}
+
+/// Standard errors a misfit must exceed to count ([`coherent_misfit`]): noise alone passes on
+/// about one edge in 700.
+const MISFIT_SIGNIFICANCE: f64 = 3.0;
+
+/// A weighted sum of squared means less their noise, with its variance: a mean m̂ of variance v
+/// has E[m̂² − v] = m², Var[m̂²] = 2v² + 4m²v.
+#[derive(Default)]
+struct Excess {
+    sum: f64,
+    variance: f64,
+}
+
+impl Excess {
+    fn add(&mut self, w: f64, mean: f64, noise: f64) {
+        let excess = mean * mean - noise;
+        self.sum += w * excess;
+        self.variance += w * w * (2.0 * noise * noise + 4.0 * excess.max(0.0) * noise);
+    }
+
+    /// The RMS structure over the total weight, when it is significant.
+    fn rms(&self, weight: f64) -> f64 {
+        if weight <= 0.0 || self.sum <= MISFIT_SIGNIFICANCE * self.variance.sqrt() {
+            return 0.0;
+        }
+        (self.sum / weight).sqrt()
     }
 }
 
