@@ -542,12 +542,13 @@ fn static_scenes_on_both_renderers_match_the_reported_covariance() {
                     ));
                 }
                 // The conservative side is not yet where it should be, and is held only against
-                // getting worse: the standing error is a bound (issue 15), set for images
+                // getting worse: the sharp edges' standing error is a bound set for images
                 // blurred after they were sampled (the pixel model's phase ripple, 0.025 px at
-                // σ 0.6, `refine.rs` PIXEL_RIPPLE), which the analytic renderer's smooth optics
-                // are not — its corners are 5–10× better than that. Measured 2026-12-25: mean
-                // NEES 0.025–0.075 on the analytic renderer (σz reported 9–14× the observed),
-                // 0.90–2.78 on the supersampling one.
+                // σ 0.6, `refine.rs` PIXEL_RIPPLE), lowered where the residuals show the model
+                // fits better (MISMATCH_GAIN), and the analytic renderer's smooth optics leave
+                // corners better still. Measured 2026-12-25: mean NEES 0.15–0.40 on the
+                // analytic renderer (σz reported 2.5–6× the observed; 0.025–0.075 and 9–14×
+                // with the bound alone), 1.30–3.31 on the supersampling one.
                 if m + half < STATIC_CONSERVATIVE_NEES {
                     failures.push(format!(
                         "{row}: mean NEES {m:.3} ± {half:.3}, more conservative than {STATIC_CONSERVATIVE_NEES}"
@@ -560,4 +561,4 @@ fn static_scenes_on_both_renderers_match_the_reported_covariance() {
 }
 
 /// The lowest mean NEES the static test accepts, a guard against regression (see its use).
-const STATIC_CONSERVATIVE_NEES: f64 = 0.015;
+const STATIC_CONSERVATIVE_NEES: f64 = 0.08;

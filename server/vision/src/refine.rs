@@ -1228,6 +1228,12 @@ trait EdgeResiduals {
     fn bound(&self, _p: &mut Params) {}
     /// The sampling's sub-pixel phase ripple, for [`standing_error_px`].
     fn ripple(&self) -> Ripple;
+    /// The noise's variance from the differences of neighbouring samples along the edge (grey
+    /// levels²), which a profile the model misses leaves out ([`noise_along`]); None where the
+    /// samples have no such neighbours.
+    fn noise_along(&self, _residuals: &[Residual], _along: &Vector2<f64>) -> Option<f64> {
+        None
+    }
 }
 
 /// One pass of a model over its samples at `p`: the sum of squared residuals, JᵀJ and Jᵀr (the
@@ -1523,7 +1529,17 @@ fn conclude(
     let cov = at.h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
     let misfit = coherent_misfit(&residuals, p[6].exp(), inflation);
-    let standing_px = standing_error_px(&misfit, contrast, sigma, g.cell_across, model.ripple());
+    let mismatch = model
+        .noise_along(&residuals, &frame.along)
+        .map(|along| (noise - along).max(0.0).sqrt());
+    let standing_px = standing_error_px(
+        &misfit,
+        mismatch,
+        contrast,
+        sigma,
+        g.cell_across,
+        model.ripple(),
+    );
     // Background minus white at the edge's ends (it is linear along the edge), against its
     // standard error and the fraction of the contrast that would not matter.
     let background_white = outer
@@ -1586,10 +1602,11 @@ const PROFILE_RIPPLE: Ripple = Ripple {
 /// tools blur (and as a camera's demosaicing and sharpening do): the blurred edge is then
 /// piecewise linear between the pixels, no smooth profile fits it, and a fit locked to one
 /// sub-pixel phase (a near-axis-aligned edge) lands off by an amount that changes with that
-/// phase. One image cannot tell the two apart (the fitted σ absorbs the mismatch, the residuals
-/// stay at the noise), so the bound is the filtered case's: measured by `tests/gate.rs`'s clean
-/// frames (σ 0.3–1.4, NEES/8 of the corners 0.5–1.3 with it, 1.4–5 without) and held by
-/// `correct_tags_in_clean_frames_pass_the_gate_at_every_distance`...
+/// phase. The bound is the filtered case's: measured by `tests/gate.rs`'s clean frames (σ
+/// 0.3–1.4, NEES/8 of the corners 0.5–1.3 with it, 1.4–5 without) and held by
+/// `correct_tags_in_clean_frames_pass_the_gate_at_every_distance`. The fitted σ absorbs most of
+/// the mismatch, but not all: what the residuals keep of it lowers the bound where the image
+/// shows it is not needed ([`MISMATCH_GAIN`])...
 const PIXEL_RIPPLE: Ripple = Ripple {
     amplitude_px: 0.036,
     decay_per_px2: 1.0,
@@ -1608,6 +1625,21 @@ const SOFT_GAIN: f64 = 0.2;
 /// is what an asymmetric profile leaves — an undeclared gamma, light changing across the edge,
 /// an unmodelled background — and on the renders it stays under 0.02 px.
 const ASYMMETRIC_MISFIT_GAIN: f64 = 1.0;
+/// The phase ripple as the image shows it. A profile the model misses by the same amount at the
+/// same offset across the edge leaves residuals that neighbouring pixels along the edge share,
+/// while the noise differs between them: the residuals' variance less half their neighbours'
+/// squared differences ([`EdgeResiduals::noise_along`]) is the mismatch's, and that mismatch
+/// over the edge's steepest gradient, times this gain, is how far it may have pulled the edge;
+/// the sharp edge's standing error is the less of that and the [`Ripple`] bound. Measured on
+/// clean frames (blur 0.6 px, noise 2) of a 0.46 m tag at 5–15 m, 6 phases × 16 draws: blurred
+/// after sampling (the supersampling renderer) the mismatch is 1.7–3 grey levels and the
+/// standing error 0.008–0.014 px, the move at gain 1 0.010–0.017 px; the phase a frame happens to
+/// meet spreads more than that RMS, and the gate's clean frames need gain 3 to pass every correct
+/// tag (at 2, one in 60 fails), which is the bound again there. On smooth optics (the analytic
+/// renderer) the mismatch is near the noise, the standing error 0.000–0.003 px and the move at
+/// gain 1 0.001–0.009 px: gain 3 takes the bound's 0.025 px down to 0.003–0.027. JPEG's
+/// correlated noise reads as mismatch, so it errs towards the bound.
+const MISMATCH_GAIN: f64 = 3.0;
 
 /// The residuals' structure that is coherent along the edge, split into its odd and even parts
 /// about the fitted edge, RMS in grey levels.
@@ -1698,14 +1730,25 @@ impl Excess {
 }
 
 /// The standing error (σ, px) of an edge of blur `sigma` on cells `cell` px deep, whose profile
-/// the model misses by `misfit`: the parts of [`Ripple`], [`SOFT_GAIN`] and
-/// [`ASYMMETRIC_MISFIT_GAIN`] in quadrature.
-fn standing_error_px(misfit: &Misfit, contrast: f64, sigma: f64, cell: f64, ripple: Ripple) -> f64 {
-    let sharp = ripple.amplitude_px * (-ripple.decay_per_px2 * sigma * sigma).exp();
+/// the model misses by `misfit` coherently and by `mismatch` (grey levels, where the samples
+/// could tell it from the noise) in all: the parts of [`Ripple`] (lowered by
+/// [`MISMATCH_GAIN`]), [`SOFT_GAIN`] and [`ASYMMETRIC_MISFIT_GAIN`] in quadrature.
+fn standing_error_px(
+    misfit: &Misfit,
+    mismatch: Option<f64>,
+    contrast: f64,
+    sigma: f64,
+    cell: f64,
+    ripple: Ripple,
+) -> f64 {
+    let as_move = |grey: f64| grey * sigma * (2.0 * std::f64::consts::PI).sqrt() / contrast;
+    let bound = ripple.amplitude_px * (-ripple.decay_per_px2 * sigma * sigma).exp();
+    let sharp = match mismatch {
+        Some(grey) => bound.min(MISMATCH_GAIN * as_move(grey)),
+        None => bound,
+    };
     let soft = SOFT_GAIN * sigma * (sigma / cell).powi(2);
-    let asymmetric =
-        ASYMMETRIC_MISFIT_GAIN * misfit.even * sigma * (2.0 * std::f64::consts::PI).sqrt()
-            / contrast;
+    let asymmetric = ASYMMETRIC_MISFIT_GAIN * as_move(misfit.even);
     (sharp * sharp + soft * soft + asymmetric * asymmetric).sqrt()
 }
 
@@ -2117,6 +2160,37 @@ impl EdgeResiduals for PixelModel {
         self.samples.len()
     }
 
+    /// Pixels side by side along the edge's nearer image axis (in a row for an edge nearer
+    /// horizontal, in a column otherwise): on a near-axis-aligned edge they sit at the same
+    /// offset across it, where the ripple is the same.
+    fn noise_along(&self, residuals: &[Residual], along: &Vector2<f64>) -> Option<f64> {
+        let value = |i: usize| residuals[i].value;
+        let (mut sum, mut pairs) = (0.0, 0usize);
+        let mut add = |i: usize, j: usize| {
+            sum += (value(i) - value(j)).powi(2);
+            pairs += 1;
+        };
+        if along.x.abs() >= along.y.abs() {
+            for &(_, start, end) in &self.rows {
+                (start + 1..end).for_each(|i| add(i, i - 1));
+            }
+        } else {
+            for &(y, start, end) in &self.rows {
+                let xa = self.samples[start].x;
+                let first = self.rows.partition_point(|r| r.0 < y + 1);
+                for &(_, s, e) in self.rows[first..].iter().take_while(|r| r.0 == y + 1) {
+                    let xb = self.samples[s].x;
+                    let from = xa.max(xb);
+                    let to = (xa + (end - start) as i32).min(xb + (e - s) as i32);
+                    for x in from..to {
+                        add(start + (x - xa) as usize, s + (x - xb) as usize);
+                    }
+                }
+            }
+        }
+        (pairs >= MIN_NOISE_PAIRS).then(|| sum / (2.0 * pairs as f64))
+    }
+
     fn ripple(&self) -> Ripple {
         PIXEL_RIPPLE
     }
@@ -2196,6 +2270,9 @@ impl EdgeResiduals for PixelModel {
         (1.0 + 2.0 * sum / total).clamp(1.0, MAX_INFLATION)
     }
 }
+
+/// Fewest neighbouring pairs from which [`EdgeResiduals::noise_along`] takes the noise.
+const MIN_NOISE_PAIRS: usize = 50;
 
 /// The pixel model's smallest blur, ideal pixels: above the 0.05 px below which `solve` takes a
 /// fit for something other than an edge (for the profile fit, whose bilinear reads add their own

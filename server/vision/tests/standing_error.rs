@@ -182,10 +182,11 @@ fn check(refine: &RefineSettings, label: &str) {
     // (NEES/8 ≤ 1 would be exact; 16 phases leave about ±0.25 of statistical spread). The model
     // is a bound, so some cells are conservative: the pixel model's phase-ripple term is set by
     // images filtered after sampling (`refine.rs`, PIXEL_RIPPLE), which this renderer's smooth
-    // blur is not. Measured 2026-12-25 (fits built on their own corners, soft gain 0.2, misfit
-    // counted when significant): pixel model 0.00–0.80, σ 0.4 cells 0.00–0.07 (without the
-    // standing part 10 of 36 cells over 1.25, up to 33×); profile fit 0.04–1.00 (without it 24
-    // of 36 over, up to 21×).
+    // blur is not, lowered where the residuals show less mismatch (MISMATCH_GAIN). Measured
+    // 2026-12-25 (fits built on their own corners, soft gain 0.2, misfit counted when
+    // significant, the ripple from the mismatch): pixel model 0.03–0.80, σ 0.4 cells 0.04–0.32
+    // (0.00–0.07 with the bound alone; without the standing part 10 of 36 cells over 1.25, up to
+    // 33×); profile fit 0.04–1.00 (without it 24 of 36 over, up to 21×).
     for (name, sigma, distance, noise, c) in &rows {
         assert_eq!(
             c.refined, PHASES,
