@@ -1229,8 +1229,8 @@ trait EdgeResiduals {
     /// The sampling's sub-pixel phase ripple, for [`standing_error_px`].
     fn ripple(&self) -> Ripple;
     /// The noise's variance from the differences of neighbouring samples along the edge (grey
-    /// levels²), which a profile the model misses leaves out ([`noise_along`]); None where the
-    /// samples have no such neighbours.
+    /// levels²), which a profile the model misses leaves out ([`MISMATCH_GAIN`]); None where the
+    /// samples have no such neighbours (the profile fit: its bilinear samples share pixels).
     fn noise_along(&self, _residuals: &[Residual], _along: &Vector2<f64>) -> Option<f64> {
         None
     }
@@ -2095,7 +2095,7 @@ impl PixelModel {
         (d, dd * kernel.ratio_t)
     }
 
-    /// The model and its Jacobian at every pixel, in order, at σ = exp(p[6]).
+    /// The model and its Jacobian at every pixel, in order, at σ = `exp(p[6])`.
     fn for_each(&self, p: &Params, mut f: impl FnMut(&PixelSample, f64, Params)) {
         let Some(first) = self.samples.first() else {
             return;
@@ -2111,7 +2111,7 @@ impl PixelModel {
         }
     }
 
-    /// The model and its Jacobian at one pixel, with `kernel` for its footprint at σ = exp(p[6]).
+    /// The model and its Jacobian at one pixel, with `kernel` for its footprint at σ = `exp(p[6])`.
     fn eval(&self, p: &Params, kernel: &PixelKernel, smp: &PixelSample) -> (f64, Params) {
         let tau = smp.tau;
         let e = p[0] + p[1] * tau;
