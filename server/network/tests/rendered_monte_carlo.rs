@@ -286,28 +286,15 @@ fn run(layout: Layout, distance: f64) -> Outcome {
             let cab = displaced(&reference.cab, &mut rng, 0.01, 0.0005);
             let dipper = displaced(&reference.dipper_pose, &mut rng, 0.02, 0.002);
             let seen = reference.observe(&cab, &dipper, i, det);
-            let estimate = |strip: bool| {
-                let mut frame = Frame::new();
-                for (c, detections) in seen.iter().enumerate() {
-                    let mut detections = detections.clone();
-                    if strip {
-                        detections
-                            .iter_mut()
-                            .for_each(|d| d.corner_covariance = None);
-                    }
-                    frame
-                        .add_detections(&reference.net, reference.cameras[c], &detections)
-                        .unwrap();
-                }
-                let solution = solve(&reference.net, &frame, &settings).expect("a solution");
-                let found = solution.point(reference.dipper, &Point3::origin());
-                (
-                    found.map(|(p, cov)| (p.coords - dipper.translation.vector, cov)),
-                    solution.rejected().len(),
-                )
-            };
-            let (refined, rejected) = estimate(false);
-            let (paper, _) = estimate(true);
+            // The paper's model: the same detections without their measured covariance.
+            let stripped = seen.clone().map(|mut detections| {
+                detections
+                    .iter_mut()
+                    .for_each(|d| d.corner_covariance = None);
+                detections
+            });
+            let (refined, rejected) = solve_stick(&reference, &seen, &dipper, &settings);
+            let (paper, _) = solve_stick(&reference, &stripped, &dipper, &settings);
             (refined, paper, rejected)
         })
         .collect();
@@ -392,22 +379,25 @@ fn observed_errors_match_the_reported_covariance() {
 }
 
 /// The error of the stick marker's world position solved from `seen` (the refined tags of both
-/// cameras) and its reported covariance; None when the stick was left unobserved.
+/// cameras) and its reported covariance, None when the stick was left unobserved; and how many
+/// observations the solve's gate rejected.
 fn solve_stick(
     reference: &Reference,
     seen: &[Vec<Detection>; 2],
     dipper: &Isometry3<f64>,
-) -> Option<Sample> {
+    settings: &SolveSettings,
+) -> (Option<Sample>, usize) {
     let mut frame = Frame::new();
     for (c, detections) in seen.iter().enumerate() {
         frame
             .add_detections(&reference.net, reference.cameras[c], detections)
             .unwrap();
     }
-    let solution = solve(&reference.net, &frame, &SolveSettings::default()).expect("a solution");
-    solution
+    let solution = solve(&reference.net, &frame, settings).expect("a solution");
+    let found = solution
         .point(reference.dipper, &Point3::origin())
-        .map(|(p, cov)| (p.coords - dipper.translation.vector, cov))
+        .map(|(p, cov)| (p.coords - dipper.translation.vector, cov));
+    (found, solution.rejected().len())
 }
 
 /// How issue 15's checker images a static scene: clean frames (Gaussian blur 0.6 px, noise σ 2
@@ -465,7 +455,7 @@ fn static_pose(
                 };
                 detect_and_refine(&image, detector)
             });
-            solve_stick(reference, &seen, &dipper)
+            solve_stick(reference, &seen, &dipper, &SolveSettings::default()).0
         })
         .collect()
 }

@@ -27,6 +27,8 @@ use crate::family::{TagBitmap, TagFamily};
 use crate::normal::normal_cdf_pdf;
 use crate::pixel_footprint::{RecordedToIdeal, StepKernel, footprint_widths};
 use crate::step_table::StepTable;
+use std::f64::consts::SQRT_2;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -353,6 +355,14 @@ pub fn refine_corners(
 
 /// [`refine_corners`] with each edge's fit started from `start`, where the same tag's ended in
 /// the last frame ([`Refined::start`]); without, from the image alone.
+///
+/// The fit runs in two stages. Each edge is first fitted on the windows and cell geometry built
+/// on the anchor — the last frame's refined corners for a still tag, else AprilTag's — a large
+/// edge only on its thinned share of pixels. With `RefineSettings::anchor_on_refined`, if the
+/// corners that gives moved from the anchor by more than its error allows, the geometry is built
+/// again on them and each edge is finished there (a thinned edge polished on every pixel);
+/// otherwise where it was. So a tag that moved pays for its windows twice, not for its fit. (A
+/// still tag, seldom built again, is finished first and checked after.)
 pub fn refine_corners_from(
     image: &GrayImage,
     camera: &CameraModel,
@@ -364,31 +374,61 @@ pub fn refine_corners_from(
         .filter(|_| settings.anchor_on_refined)
         .and_then(|s| s.anchor_for(&detection.corners));
     let anchor = last_corners.unwrap_or(detection.corners);
-    let mut refined = refine_from_anchor(image, camera, detection, &anchor, settings, start)?;
-    // Last frame's corners carry noise of their own, as large as this fit's: the two differ
-    // by √2 of it with nothing to correct.
-    let anchor_noise = if last_corners.is_some() {
-        2f64.sqrt()
-    } else {
-        1.0
+    let tag = TagCells::new(detection, settings)?;
+    let sampler = Sampler {
+        image,
+        camera,
+        gamma: settings.gamma,
     };
-    if settings.anchor_on_refined && needs_reanchoring(&refined, &anchor, anchor_noise) {
-        // A failed second fit (a window moved off the image) leaves the first's, which is
-        // as good as the detector's corners allow.
-        if let Ok(mut again) = refine_from_anchor(
-            image,
-            camera,
-            detection,
-            &refined.corners,
-            settings,
-            Some(&refined.start),
-        ) {
-            for (e, first) in again.edges.iter_mut().zip(&refined.edges) {
-                e.evaluations += first.evaluations;
+    let built = TagFrame::new(camera, &anchor)?;
+    // A still tag is seldom built again: each edge is finished in the same task as its first
+    // stage, where the four need not wait for each other (on two cores that wait cost a fifth
+    // of a 5 m tag's time), and only built again past the check below.
+    let still = last_corners.is_some();
+    let first = each_edge(|k| {
+        let g = built.edge(&tag, k)?;
+        let edge_error = |reason| RefineError::Edge { edge: k, reason };
+        let first =
+            fit_edge(&sampler, &g, settings, start.map(|s| &s.edges[k])).map_err(edge_error)?;
+        let finished = still
+            .then(|| finish(&first, &g, settings).map_err(edge_error))
+            .transpose()?;
+        Ok(EdgeStage { g, first, finished })
+    })?;
+    let finished: Option<Vec<WindowFit>> = first.iter().map(|e| e.finished).collect();
+    let finished = finished
+        .map(|w| assemble(&w, detection, camera, settings))
+        .transpose()?;
+    let mut refined = None;
+    if settings.anchor_on_refined {
+        let (corners, sigma) = match &finished {
+            // The last frame's corners carry noise of their own, as large as this fit's: the
+            // two differ by √2 of it with nothing to correct.
+            Some(r) => (r.corners, corner_sigmas(&r.covariance).map(|s| s * SQRT_2)),
+            // The detector's carry an error that is worth correcting past the final fit's σ,
+            // which the first stage's thinned shares tell.
+            None => {
+                let stage = provisional(&first, detection, camera, settings)?;
+                (stage.corners, corner_sigmas(&stage.covariance))
             }
-            refined = again;
+        };
+        if needs_reanchoring(&corners, &sigma, &anchor) {
+            // A failed second stage (a window moved off the image) leaves the first's, which is
+            // as good as the detector's corners allow.
+            refined = reanchored(&sampler, &tag, &first, &corners, detection, settings).ok();
         }
     }
+    let refined = match (refined, finished) {
+        (Some(r), _) | (None, Some(r)) => r,
+        (None, None) => {
+            let windows = each_edge(|k| {
+                let stage = &first[k];
+                finish(&stage.first, &stage.g, settings)
+                    .map_err(|reason| RefineError::Edge { edge: k, reason })
+            })?;
+            assemble(&windows, detection, camera, settings)?
+        }
+    };
     for (k, c) in refined.corners.iter().enumerate() {
         if (c - detection.corners[k]).norm() > 2.0 * settings.max_shift_px {
             return Err(RefineError::Edge {
@@ -401,22 +441,31 @@ pub fn refine_corners_from(
 }
 
 /// A fit that ends further than this (px) from the corners its windows and cell geometry were
-/// built on, and further than `REANCHOR_SIGMAS` of its own σ (times `anchor_noise`, the
-/// difference's σ in units of the fit's), is made again on its own corners
-/// (`RefineSettings::anchor_on_refined`): what it keeps of the anchor's error (about 8 %) is then
-/// under 0.004 px, or under a third of its noise. A noisy corner built on the last frame's
-/// refined corners therefore does not pay for a second fit to correct its noise: on outdoor
-/// frames of a still board (σ 0.07 px) 22 % of its tags were fitted twice at 3σ without that
-/// √2.
+/// built on, and further than `REANCHOR_SIGMAS` of the difference's σ, is finished on the
+/// geometry built on its own corners (`RefineSettings::anchor_on_refined`): what it keeps of the
+/// anchor's error (about 8 %) is then under 0.004 px, or under a third of its noise. Built on the
+/// detector's corners, whose error is what is to be shed, the fit is its first stage and the σ
+/// the final fit's (the thinned shares' scaled to every pixel); built on the last frame's
+/// refined corners it is the finished fit, and the σ √2 of its own, since those corners carry
+/// noise as large: at 3σ of the fit alone a still board on outdoor frames (σ 0.07 px) was
+/// fitted twice in 22 % of its frames.
 const REANCHOR_PX: f64 = 0.05;
 const REANCHOR_SIGMAS: f64 = 3.0;
 
-fn needs_reanchoring(refined: &Refined, anchor: &[Point2<f64>; 4], anchor_noise: f64) -> bool {
-    (0..4).any(|k| {
-        let c = &refined.covariance;
-        let sigma = c[(2 * k, 2 * k)].max(c[(2 * k + 1, 2 * k + 1)]).sqrt();
-        (refined.corners[k] - anchor[k]).norm()
-            > REANCHOR_PX.max(REANCHOR_SIGMAS * anchor_noise * sigma)
+fn needs_reanchoring(
+    corners: &[Point2<f64>; 4],
+    sigma: &[f64; 4],
+    anchor: &[Point2<f64>; 4],
+) -> bool {
+    (0..4).any(|k| (corners[k] - anchor[k]).norm() > REANCHOR_PX.max(REANCHOR_SIGMAS * sigma[k]))
+}
+
+/// Each corner's larger σ in `covariance` (ordered as [`Refined::covariance`]).
+fn corner_sigmas(covariance: &SMatrix<f64, 8, 8>) -> [f64; 4] {
+    std::array::from_fn(|k| {
+        covariance[(2 * k, 2 * k)]
+            .max(covariance[(2 * k + 1, 2 * k + 1)])
+            .sqrt()
     })
 }
 
@@ -427,88 +476,160 @@ fn largest_move(a: &[Point2<f64>; 4], b: &[Point2<f64>; 4]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// One refinement with the edge windows, the cells' geometry and the edges' frames built on
-/// `anchor` (recorded pixels, AprilTag's order).
-fn refine_from_anchor(
-    image: &GrayImage,
-    camera: &CameraModel,
-    detection: &Detection,
-    anchor: &[Point2<f64>; 4],
-    settings: &RefineSettings,
-    start: Option<&FitStart>,
-) -> Result<Refined, RefineError> {
-    let family = detection.family;
-    let quiet_zone_cells = settings.quiet_zone_cells;
-    if !(quiet_zone_cells.is_finite() && quiet_zone_cells > 0.0) {
-        return Err(RefineError::QuietZone(quiet_zone_cells));
-    }
-    if family.reversed_border() {
-        return Err(RefineError::ReversedBorder(family));
-    }
-    let mut ideal = [Point2::origin(); 4];
-    for (i, c) in anchor.iter().enumerate() {
-        ideal[i] = camera
-            .undistort_pixel(c)
-            .map_err(|_| RefineError::Camera(i))?;
-    }
-    let centre = ideal.iter().map(|p| p.coords).sum::<Vector2<f64>>() / 4.0;
-    let bitmap = family
-        .cached_bitmap(detection.id)
-        .map_err(|_| RefineError::UnknownTag(detection.id))?;
-    let cells = family.width_at_border() as usize;
-    let lengths: Vec<f64> = (0..4)
-        .map(|k| (ideal[(k + 1) % 4] - ideal[k]).norm())
-        .collect();
-    let sampler = Sampler {
-        image,
-        camera,
-        gamma: settings.gamma,
-    };
-    let to_image = TagHomography::from_corners(&ideal).ok_or(RefineError::Edge {
-        edge: 0,
-        reason: "the detected quad is degenerate",
-    })?;
-    // The four edges are independent fits: in parallel, so that a camera with one tag in view
-    // still uses both cores (the first edge's error in order is the one reported, as before).
+/// `f` for each of the four edges, in parallel, so that a camera with one tag in view still uses
+/// both cores; the first edge's error in order is the one returned.
+fn each_edge<T: Send>(
+    f: impl Fn(usize) -> Result<T, RefineError> + Sync + Send,
+) -> Result<Vec<T>, RefineError> {
     use rayon::prelude::*;
-    let results: Vec<Result<WindowFit, RefineError>> = (0..4usize)
-        .into_par_iter()
-        .map(|k| {
-            let (a, b) = (ideal[k], ideal[(k + 1) % 4]);
-            let cell_along = lengths[k] / cells as f64;
-            // Across this edge the cells are as deep as the neighbouring edges are long.
-            let cell_across = (lengths[(k + 1) % 4] + lengths[(k + 3) % 4]) / (2.0 * cells as f64);
-            let cell = cell_along.min(cell_across);
-            if cell < MIN_CELL_PX {
-                return Err(RefineError::TooSmall(cell));
-            }
-            let geometry = EdgeGeometry {
-                a,
-                b,
-                centre,
-                cell_along,
-                cell_across,
-                inner_white: inner_ring(&bitmap, family, k),
-                to_image: &to_image,
-                edge: k,
-                cells,
-                quiet_zone_cells,
-            };
-            fit_edge(&sampler, &geometry, settings, start.map(|s| &s.edges[k]))
-                .map_err(|reason| RefineError::Edge { edge: k, reason })
+    let results: Vec<Result<T, RefineError>> = (0..4usize).into_par_iter().map(f).collect();
+    results.into_iter().collect()
+}
+
+/// One edge after the first stage: the geometry it was built on, its fit there and, for a still
+/// tag, that fit finished.
+struct EdgeStage<'a> {
+    g: EdgeGeometry<'a>,
+    first: FirstPass,
+    finished: Option<WindowFit>,
+}
+
+/// What a tag's cells are, whichever corners its fit is built on.
+struct TagCells {
+    family: TagFamily,
+    bitmap: std::sync::Arc<TagBitmap>,
+    /// Cells along the black square's side.
+    cells: usize,
+    quiet_zone_cells: f64,
+}
+
+impl TagCells {
+    fn new(detection: &Detection, settings: &RefineSettings) -> Result<Self, RefineError> {
+        let family = detection.family;
+        let quiet_zone_cells = settings.quiet_zone_cells;
+        if !(quiet_zone_cells.is_finite() && quiet_zone_cells > 0.0) {
+            return Err(RefineError::QuietZone(quiet_zone_cells));
+        }
+        if family.reversed_border() {
+            return Err(RefineError::ReversedBorder(family));
+        }
+        let bitmap = family
+            .cached_bitmap(detection.id)
+            .map_err(|_| RefineError::UnknownTag(detection.id))?;
+        Ok(TagCells {
+            family,
+            bitmap,
+            cells: family.width_at_border() as usize,
+            quiet_zone_cells,
         })
-        .collect();
-    let windows = results.into_iter().collect::<Result<Vec<_>, _>>()?;
+    }
+}
+
+/// The tag's black square in ideal pixels as built on one set of corners (recorded pixels,
+/// AprilTag's order): where the edges' windows and the cells' geometry are placed.
+struct TagFrame {
+    ideal: [Point2<f64>; 4],
+    centre: Vector2<f64>,
+    lengths: [f64; 4],
+    to_image: TagHomography,
+}
+
+impl TagFrame {
+    fn new(camera: &CameraModel, corners: &[Point2<f64>; 4]) -> Result<Self, RefineError> {
+        let mut ideal = [Point2::origin(); 4];
+        for (i, c) in corners.iter().enumerate() {
+            ideal[i] = camera
+                .undistort_pixel(c)
+                .map_err(|_| RefineError::Camera(i))?;
+        }
+        let to_image = TagHomography::from_corners(&ideal).ok_or(RefineError::Edge {
+            edge: 0,
+            reason: "the detected quad is degenerate",
+        })?;
+        Ok(TagFrame {
+            ideal,
+            centre: ideal.iter().map(|p| p.coords).sum::<Vector2<f64>>() / 4.0,
+            lengths: std::array::from_fn(|k| (ideal[(k + 1) % 4] - ideal[k]).norm()),
+            to_image,
+        })
+    }
+
+    fn edge<'a>(&'a self, tag: &TagCells, k: usize) -> Result<EdgeGeometry<'a>, RefineError> {
+        let cells = tag.cells;
+        let cell_along = self.lengths[k] / cells as f64;
+        // Across this edge the cells are as deep as the neighbouring edges are long.
+        let cell_across =
+            (self.lengths[(k + 1) % 4] + self.lengths[(k + 3) % 4]) / (2.0 * cells as f64);
+        let cell = cell_along.min(cell_across);
+        if cell < MIN_CELL_PX {
+            return Err(RefineError::TooSmall(cell));
+        }
+        Ok(EdgeGeometry {
+            a: self.ideal[k],
+            b: self.ideal[(k + 1) % 4],
+            centre: self.centre,
+            cell_along,
+            cell_across,
+            inner_white: inner_ring(&tag.bitmap, tag.family, k),
+            to_image: &self.to_image,
+            edge: k,
+            cells,
+            quiet_zone_cells: tag.quiet_zone_cells,
+        })
+    }
+}
+
+/// The corners of the first stage's fits and their covariance, each thinned edge's scaled to its
+/// whole edge's pixels (`Pending::share`): enough to tell whether the tag must be built again.
+fn provisional(
+    first: &[EdgeStage],
+    detection: &Detection,
+    camera: &CameraModel,
+    settings: &RefineSettings,
+) -> Result<Refined, RefineError> {
+    let windows: [WindowFit; 4] = std::array::from_fn(|k| {
+        let f = &first[k].first;
+        let mut w = f.fit;
+        if let Some(pending) = &f.pending {
+            w.edge.offset_covariance *= pending.share;
+        }
+        w
+    });
+    assemble(&windows, detection, camera, settings)
+}
+
+/// The second stage on the geometry built on `corners`: each edge from where its first stage
+/// ended, a thinned edge only polished (its minimum moves by a fraction of the corners' move,
+/// well within the polish's reach), the others fitted again from that start.
+fn reanchored(
+    sampler: &Sampler,
+    tag: &TagCells,
+    first: &[EdgeStage],
+    corners: &[Point2<f64>; 4],
+    detection: &Detection,
+    settings: &RefineSettings,
+) -> Result<Refined, RefineError> {
+    let frame = TagFrame::new(sampler.camera, corners)?;
+    let windows = each_edge(|k| {
+        let g = frame.edge(tag, k)?;
+        refit(sampler, &first[k].first, &g, settings)
+            .map_err(|reason| RefineError::Edge { edge: k, reason })
+    })?;
+    assemble(&windows, detection, sampler.camera, settings)
+}
+
+/// The tag's corners and their covariance from its four edges' fits.
+fn assemble(
+    windows: &[WindowFit],
+    detection: &Detection,
+    camera: &CameraModel,
+    settings: &RefineSettings,
+) -> Result<Refined, RefineError> {
+    let fitted: [FittedEdge; 4] = std::array::from_fn(|k| windows[k].edge);
     let edges: [EdgeFit; 4] = std::array::from_fn(|k| windows[k].fit);
     let edge_starts = std::array::from_fn(|k| windows[k].start);
-    let fitted: Vec<FittedEdge> = windows.into_iter().map(|w| w.edge).collect();
-    let offsets: [Vector2<f64>; 4] = [0, 1, 2, 3].map(|k| fitted[k].offset);
+    let offsets: [Vector2<f64>; 4] = fitted.map(|f| f.offset);
     let corners = corners_from(&fitted, &offsets, camera)?;
-    let start = FitStart {
-        edges: edge_starts,
-        detected: detection.corners,
-        corners,
-    };
     // d corners / d (e0, e1) of each edge, by central differences: the intersection and the
     // distortion are smooth and cheap, the fit is not repeated.
     let mut jacobian = SMatrix::<f64, 8, 8>::zeros();
@@ -548,7 +669,11 @@ fn refine_from_anchor(
         covariance,
         standing_covariance,
         edges,
-        start,
+        start: FitStart {
+            edges: edge_starts,
+            detected: detection.corners,
+            corners,
+        },
     })
 }
 
@@ -576,6 +701,7 @@ fn corners_from(
 
 /// A fitted edge: the detector's edge moved across itself by e0 at its middle and turned so the
 /// move changes by e1 from end to end.
+#[derive(Clone, Copy)]
 struct FittedEdge {
     a: Point2<f64>,
     along: Vector2<f64>,
@@ -942,32 +1068,28 @@ fn pin_background(outer: bool, h: &mut SMatrix<f64, NP, NP>, grad: &mut Params) 
     }
 }
 
-/// Fits one edge. Where the window can reach past the quiet zone it fits the model with the
-/// background's step first; if the background then comes out white (a plate wider than the
-/// setting says), the edge is fitted again without that step and with the window inside the
-/// white, since two free levels where one would do cost precision when the blur is a large part
-/// of a cell (on 4–7 px cells at σ 2 px the corners' spread grows by up to a fifth).
+/// Fits one edge (its first stage, [`refine_corners_from`]). Where the window can reach past the
+/// quiet zone it fits the model with the background's step first; if the background then comes
+/// out white (a plate wider than the setting says), the edge is fitted again without that step
+/// and with the window inside the white, since two free levels where one would do cost precision
+/// when the blur is a large part of a cell (on 4–7 px cells at σ 2 px the corners' spread grows
+/// by up to a fifth).
 fn fit_edge(
     sampler: &Sampler,
     g: &EdgeGeometry,
     settings: &RefineSettings,
     start: Option<&EdgeStart>,
-) -> Result<WindowFit, &'static str> {
+) -> Result<FirstPass, &'static str> {
     let quiet_px = g.quiet_zone_cells * g.cell_across;
     if !settings.quiet_zone_background || quiet_px + MIN_PAST_QUIET_ZONE_PX > MAX_REACH_OUT_PX {
         return fit_window(sampler, g, settings, false, start);
     }
     match fit_window(sampler, g, settings, true, start) {
-        Ok(w) if !w.background_white => Ok(w),
+        Ok(w) if !w.fit.background_white => Ok(w),
         Ok(w) => {
-            let inside = fit_window(sampler, g, settings, false, start)?;
-            Ok(WindowFit {
-                fit: EdgeFit {
-                    background_step: w.fit.background_step,
-                    ..inside.fit
-                },
-                ..inside
-            })
+            let mut inside = fit_window(sampler, g, settings, false, start)?;
+            inside.fit.fit.background_step = w.fit.fit.background_step;
+            Ok(inside)
         }
         // Without the step the fit is what it was before the background was modelled.
         Err(_) => fit_window(sampler, g, settings, false, start),
@@ -979,6 +1101,7 @@ fn fit_edge(
 /// unit of contrast, measured on 9-px cells).
 const WHITE_BACKGROUND_FRACTION: f64 = 0.03;
 
+#[derive(Clone, Copy)]
 struct WindowFit {
     edge: FittedEdge,
     fit: EdgeFit,
@@ -987,87 +1110,236 @@ struct WindowFit {
     start: EdgeStart,
 }
 
-/// Fits the edge model over one window: with `outer`, the quiet zone's outer step and the
-/// background beyond it; without, a window that stays inside the white. The samples are
-/// bilinear reads along profiles normal to the edge, or, with `RefineSettings::pixel_model`, the
-/// recorded pixels in the same window.
+/// One edge's first stage: a fit concluded on every pixel, or, for a large edge, on its thinned
+/// share with the polish on every pixel still to come.
+struct FirstPass {
+    /// On the thinned share when `pending`: its covariance is that share's.
+    fit: WindowFit,
+    pending: Option<Pending>,
+}
+
+/// A thinned edge's fit waiting to be polished on every pixel.
+struct Pending {
+    model: PixelModel,
+    /// The thinned share's minimum.
+    p: Params,
+    frame: EdgeFrame,
+    /// The share's pixels over the edge's: the share's covariance times this is about the
+    /// whole edge's.
+    share: f64,
+}
+
+/// The first stage's fit of an edge made final on the geometry it was built on: a thinned edge
+/// polished on every pixel.
+fn finish(
+    first: &FirstPass,
+    g: &EdgeGeometry,
+    settings: &RefineSettings,
+) -> Result<WindowFit, &'static str> {
+    match &first.pending {
+        None => Ok(first.fit),
+        Some(pending) => polish_thinned(
+            &pending.model,
+            pending.p,
+            g,
+            &pending.frame,
+            settings,
+            &first.fit,
+        ),
+    }
+}
+
+/// The first stage's fit of an edge made final on another geometry, `g`, built on the corners
+/// that stage gave.
+fn refit(
+    sampler: &Sampler,
+    first: &FirstPass,
+    g: &EdgeGeometry,
+    settings: &RefineSettings,
+) -> Result<WindowFit, &'static str> {
+    let Some(pending) = &first.pending else {
+        let again = fit_edge(sampler, g, settings, Some(&first.fit.start))?;
+        let mut fit = finish(&again, g, settings)?;
+        fit.fit.evaluations += first.fit.fit.evaluations;
+        return Ok(fit);
+    };
+    let outer = pending.model.outer;
+    let reach = Reach::new(g, outer)?;
+    let model = pixel_model(sampler, g, &reach, outer)?;
+    let p = first
+        .fit
+        .start
+        .guess(g, &reach.frame, outer)
+        .ok_or("the edge's model changed")?;
+    polish_thinned(&model, p, g, &reach.frame, settings, &first.fit)
+}
+
+/// The edge's thinned minimum `p` polished on every pixel of `model` and concluded there, with
+/// the thinned fit's evaluations counted and what it found of the background kept.
+fn polish_thinned(
+    model: &PixelModel,
+    p: Params,
+    g: &EdgeGeometry,
+    frame: &EdgeFrame,
+    settings: &RefineSettings,
+    thinned: &WindowFit,
+) -> Result<WindowFit, &'static str> {
+    let (p, at) = polish(model, p)?;
+    let mut fit = conclude(model, p, &at, g, settings, frame, Stage::Final)?;
+    fit.fit.evaluations += thinned.fit.evaluations;
+    if !model.outer {
+        // Fitted inside the white after the model with the background found it white: that
+        // model's step.
+        fit.fit.background_step = thinned.fit.background_step;
+    }
+    Ok(fit)
+}
+
+/// Where one edge's window lies: the edge's directions, how far the window reaches in and out
+/// of the black square, the clearance it keeps from the corners, and where the initial guess
+/// reads the white and the background.
+struct Reach {
+    frame: EdgeFrame,
+    reach_in: f64,
+    reach_out: f64,
+    clearance: f64,
+    usable: f64,
+    white_out: f64,
+    background_from: Option<f64>,
+}
+
+impl Reach {
+    /// With `outer`, the window takes in the quiet zone's outer step and the background beyond
+    /// it; without, it stays inside the white.
+    fn new(g: &EdgeGeometry, outer: bool) -> Result<Self, &'static str> {
+        let length = (g.b - g.a).norm();
+        let along = (g.b - g.a) / length;
+        let mut normal = Vector2::new(-along.y, along.x);
+        let mid = g.a + 0.5 * (g.b - g.a);
+        if normal.dot(&(mid.coords - g.centre)) < 0.0 {
+            normal = -normal;
+        }
+        // Inside: the black border ring and a third of the data ring beyond it, whose colours
+        // the model knows; outside: the white quiet zone and some of the background beyond, or,
+        // when the zone is wider than the window, most of what the window can reach of the white.
+        let reach_in = (1.35 * g.cell_across).min(MAX_REACH_PX);
+        let quiet_px = g.quiet_zone_cells * g.cell_across;
+        let reach_out = if outer {
+            (quiet_px + (PAST_QUIET_ZONE_CELLS * g.cell_across).max(MIN_PAST_QUIET_ZONE_PX))
+                .min(MAX_REACH_OUT_PX)
+        } else {
+            (0.9 * quiet_px).min(MAX_REACH_PX)
+        };
+        let clearance = CORNER_CLEARANCE_CELLS * g.cell_along;
+        let usable = length - 2.0 * clearance;
+        if usable <= 0.0 {
+            return Err("no room between the corners");
+        }
+        Ok(Reach {
+            frame: EdgeFrame {
+                along,
+                normal,
+                length,
+            },
+            reach_in,
+            reach_out,
+            clearance,
+            usable,
+            white_out: (0.9 * quiet_px).min(reach_out),
+            background_from: outer.then_some(quiet_px + 0.3 * g.cell_across),
+        })
+    }
+}
+
+/// The pixel model of the edge `g` over the window `reach` places.
+fn pixel_model(
+    sampler: &Sampler,
+    g: &EdgeGeometry,
+    reach: &Reach,
+    outer: bool,
+) -> Result<PixelModel, &'static str> {
+    let window = Window {
+        t_from: reach.clearance,
+        t_to: reach.frame.length - reach.clearance,
+        s_from: -reach.reach_in,
+        s_to: reach.reach_out,
+    };
+    let (samples, rows, expected) = pixel_samples(sampler, g, &reach.frame, &window)?;
+    // A tag cut by the image border: the part that is missing is where the fit would be least
+    // constrained, and AprilTag's corners there are guesses.
+    if samples.len() < 40 || samples.len() * 20 < expected * 19 {
+        return Err("the edge runs off the image");
+    }
+    Ok(PixelModel {
+        one_footprint: one_footprint(&samples),
+        samples,
+        transitions: transitions(&g.inner_white, &g.inner_boundaries(&reach.frame.along)),
+        outer,
+        rows,
+        evaluated: AtomicUsize::new(0),
+    })
+}
+
+/// Fits the edge model over one window ([`Reach::new`]). The samples are bilinear reads along
+/// profiles normal to the edge, or, with `RefineSettings::pixel_model`, the recorded pixels in
+/// the same window.
 fn fit_window(
     sampler: &Sampler,
     g: &EdgeGeometry,
     settings: &RefineSettings,
     outer: bool,
     start: Option<&EdgeStart>,
-) -> Result<WindowFit, &'static str> {
-    let length = (g.b - g.a).norm();
-    let along = (g.b - g.a) / length;
-    let mut normal = Vector2::new(-along.y, along.x);
-    let mid = g.a + 0.5 * (g.b - g.a);
-    if normal.dot(&(mid.coords - g.centre)) < 0.0 {
-        normal = -normal;
-    }
-    // Inside: the black border ring and a third of the data ring beyond it, whose colours the
-    // model knows; outside: the white quiet zone and some of the background beyond, or, when the
-    // zone is wider than the window, most of what the window can reach of the white.
-    let reach_in = (1.35 * g.cell_across).min(MAX_REACH_PX);
-    let quiet_px = g.quiet_zone_cells * g.cell_across;
-    let reach_out = if outer {
-        (quiet_px + (PAST_QUIET_ZONE_CELLS * g.cell_across).max(MIN_PAST_QUIET_ZONE_PX))
-            .min(MAX_REACH_OUT_PX)
-    } else {
-        (0.9 * quiet_px).min(MAX_REACH_PX)
-    };
-    let clearance = CORNER_CLEARANCE_CELLS * g.cell_along;
-    let usable = length - 2.0 * clearance;
-    if usable <= 0.0 {
-        return Err("no room between the corners");
-    }
-    let frame = EdgeFrame {
-        along,
-        normal,
-        length,
-    };
-    let background_from = outer.then_some(quiet_px + 0.3 * g.cell_across);
-    let white_out = (0.9 * quiet_px).min(reach_out);
+) -> Result<FirstPass, &'static str> {
+    let reach = Reach::new(g, outer)?;
     if settings.pixel_model {
-        let window = Window {
-            t_from: clearance,
-            t_to: length - clearance,
-            s_from: -reach_in,
-            s_to: reach_out,
-        };
-        let (samples, rows, expected) = pixel_samples(sampler, g, &frame, &window)?;
-        if samples.len() < 40 || samples.len() * 20 < expected * 19 {
-            return Err("the edge runs off the image");
-        }
-        let model = PixelModel {
-            one_footprint: one_footprint(&samples),
-            samples,
-            transitions: transitions(&g.inner_white, &g.inner_boundaries(&along)),
-            outer,
-            rows,
-            evaluated: std::cell::Cell::new(0),
-        };
+        let model = pixel_model(sampler, g, &reach, outer)?;
         let thinned = settings
             .thin_large_edges
-            .then(|| model.thinned(window.t_from))
+            .then(|| model.thinned(reach.clearance))
             .flatten();
         // From the last frame's fit if there is one; if a check refuses where that leads, from
         // the samples, as for a tag seen for the first time.
-        if let Some(warm) = start.and_then(|s| s.guess(g, &frame, outer))
-            && let Ok(fit) = fit_pixels(&model, thinned.as_ref(), warm, g, settings, &frame)
-        {
-            return Ok(fit);
-        }
-        let p = initial_guess(
-            &model.samples,
-            |s| (s.s, s.value),
-            g.cell_across,
-            reach_in,
-            white_out,
-            background_from,
-        );
-        return fit_pixels(&model, thinned.as_ref(), p, g, settings, &frame);
+        let warm = start
+            .and_then(|s| s.guess(g, &reach.frame, outer))
+            .and_then(|p| fit_pixels(&model, thinned.as_ref(), p, g, settings, &reach.frame).ok());
+        let (fit, pending) = match warm {
+            Some(fitted) => fitted,
+            None => {
+                let p = initial_guess(
+                    &model.samples,
+                    |s| (s.s, s.value),
+                    g.cell_across,
+                    reach.reach_in,
+                    reach.white_out,
+                    reach.background_from,
+                );
+                fit_pixels(&model, thinned.as_ref(), p, g, settings, &reach.frame)?
+            }
+        };
+        return Ok(FirstPass {
+            fit,
+            pending: pending.map(|m| Pending {
+                model,
+                p: m.p,
+                frame: reach.frame,
+                share: m.share,
+            }),
+        });
     }
+    let Reach {
+        frame,
+        reach_in,
+        reach_out,
+        clearance,
+        usable,
+        white_out,
+        background_from,
+    } = reach;
+    let EdgeFrame {
+        along,
+        normal,
+        length,
+    } = frame;
     let profiles = ((usable / PROFILE_SPACING_PX).round() as usize).clamp(4, MAX_PROFILES);
     let mut samples = Vec::new();
     let mut expected = 0usize;
@@ -1116,7 +1388,7 @@ fn fit_window(
         white_out,
         background_from,
     );
-    solve(
+    let fit = solve(
         &ProfileFit {
             model: &model,
             samples: &samples,
@@ -1125,14 +1397,15 @@ fn fit_window(
         p,
         g,
         settings,
-        outer,
         &frame,
-    )
+    )?;
+    Ok(FirstPass { fit, pending: None })
 }
 
 /// The pixel model's fit of an edge from the guess `p`. An edge with a thinned share of its
-/// pixels (`thin`) is iterated on that share and polished on all of them; any other edge is
-/// iterated on every pixel.
+/// pixels (`thin`) is iterated and concluded on that share, and returned with the share's
+/// minimum and size for the polish on all of them ([`Pending`]); any other edge is iterated on
+/// every pixel.
 fn fit_pixels(
     model: &PixelModel,
     thinned: Option<&PixelModel>,
@@ -1140,16 +1413,20 @@ fn fit_pixels(
     g: &EdgeGeometry,
     settings: &RefineSettings,
     frame: &EdgeFrame,
-) -> Result<WindowFit, &'static str> {
-    let outer = model.outer;
+) -> Result<(WindowFit, Option<ThinnedMinimum>), &'static str> {
     let Some(thinned) = thinned else {
-        return solve(model, p, g, settings, outer, frame);
+        return Ok((solve(model, p, g, settings, frame)?, None));
     };
-    let (p, _) = minimise(thinned, p, settings)?;
-    let (p, at) = polish(model, p)?;
-    let mut fit = conclude(model, p, &at, g, settings, outer, frame)?;
-    fit.fit.evaluations += thinned.evaluated();
-    Ok(fit)
+    let (p, at) = minimise(thinned, p, settings)?;
+    let fit = conclude(thinned, p, &at, g, settings, frame, Stage::Thinned)?;
+    let share = thinned.len() as f64 / model.len() as f64;
+    Ok((fit, Some(ThinnedMinimum { p, share })))
+}
+
+/// Where a thinned edge's fit ended ([`Pending`]).
+struct ThinnedMinimum {
+    p: Params,
+    share: f64,
 }
 
 /// Within this distance (ideal px) of its last position each end of the detector's edge counts
@@ -1205,6 +1482,7 @@ impl EdgeStart {
 }
 
 /// The edge's directions in ideal pixels: `along` from `a` to `b`, `normal` outwards.
+#[derive(Clone, Copy)]
 struct EdgeFrame {
     along: Vector2<f64>,
     normal: Vector2<f64>,
@@ -1222,6 +1500,8 @@ trait EdgeResiduals {
     fn evaluated(&self) -> usize;
     /// Parameters the fit estimates.
     fn free(&self) -> usize;
+    /// Whether the model has the background's step beyond the quiet zone.
+    fn outer(&self) -> bool;
     /// [`correlation_inflation`] for the model's samples, from their `residuals`.
     fn inflation(&self, residuals: &[Residual]) -> f64;
     /// Moves a candidate back inside the model's domain; by default it has no bounds.
@@ -1392,6 +1672,10 @@ impl EdgeResiduals for ProfileFit<'_> {
         self.samples.len()
     }
 
+    fn outer(&self) -> bool {
+        self.model.outer
+    }
+
     fn ripple(&self) -> Ripple {
         PROFILE_RIPPLE
     }
@@ -1428,11 +1712,10 @@ fn solve(
     p: Params,
     g: &EdgeGeometry,
     settings: &RefineSettings,
-    outer: bool,
     frame: &EdgeFrame,
 ) -> Result<WindowFit, &'static str> {
     let (p, at) = minimise(model, p, settings)?;
-    conclude(model, p, &at, g, settings, outer, frame)
+    conclude(model, p, &at, g, settings, frame, Stage::Final)
 }
 
 /// The offset steps (px) below which the fit has converged.
@@ -1492,18 +1775,31 @@ fn minimise(
     Ok((at.p, at))
 }
 
+/// What a fit is concluded for.
+#[derive(Clone, Copy, PartialEq)]
+enum Stage {
+    /// A thinned share's fit, which only decides the background and whether the tag is built
+    /// again: its covariance from the residuals' variance alone (no correlation inflation), no
+    /// standing error (0), no misfit.
+    Thinned,
+    /// The edge's fit.
+    Final,
+}
+
 /// Checks the fit `p` of `model` and estimates its covariance from the evaluation `at` (at `p`
 /// or a converged step from it): JᵀJ there, which differs from p's at second order, and the
-/// noise the residuals at `p` show.
+/// noise the residuals at `p` show; for a final fit also its standing error, from their
+/// structure.
 fn conclude(
     model: &impl EdgeResiduals,
     p: Params,
     at: &Evaluation,
     g: &EdgeGeometry,
     settings: &RefineSettings,
-    outer: bool,
     frame: &EdgeFrame,
+    stage: Stage,
 ) -> Result<WindowFit, &'static str> {
+    let outer = model.outer();
     let sigma = p[6].exp();
     let contrast = p[4] - p[2];
     if !p.iter().all(|v| v.is_finite()) {
@@ -1525,21 +1821,35 @@ fn conclude(
     let residuals = at.residuals_at(&p);
     let cost = sum_of_squares(&residuals);
     let noise = cost / (n as f64 - model.free() as f64);
-    let inflation = model.inflation(&residuals);
+    let inflation = match stage {
+        Stage::Final => model.inflation(&residuals),
+        Stage::Thinned => 1.0,
+    };
     let cov = at.h.try_inverse().ok_or("the edge fit is degenerate")? * noise * inflation;
     let offset_covariance = cov.fixed_view::<2, 2>(0, 0).into_owned();
-    let misfit = coherent_misfit(&residuals, p[6].exp(), inflation);
-    let mismatch = model
-        .noise_along(&residuals, &frame.along)
-        .map(|along| (noise - along).max(0.0).sqrt());
-    let standing_px = standing_error_px(
-        &misfit,
-        mismatch,
-        contrast,
-        sigma,
-        g.cell_across,
-        model.ripple(),
-    );
+    let (misfit, standing_px) = if stage == Stage::Final {
+        let misfit = coherent_misfit(&residuals, p[6].exp(), inflation);
+        let mismatch = model
+            .noise_along(&residuals, &frame.along)
+            .map(|along| (noise - along).max(0.0).sqrt());
+        let standing_px = standing_error_px(
+            &misfit,
+            mismatch,
+            contrast,
+            sigma,
+            g.cell_across,
+            model.ripple(),
+        );
+        (misfit, standing_px)
+    } else {
+        (
+            Misfit {
+                odd: 0.0,
+                even: 0.0,
+            },
+            0.0,
+        )
+    };
     // Background minus white at the edge's ends (it is linear along the edge), against its
     // standard error and the fraction of the contrast that would not matter.
     let background_white = outer
@@ -1997,7 +2307,7 @@ struct PixelModel {
     rows: Rows,
     /// All samples share one footprint, so each pass's steps are tabulated ([`StepTable`]).
     one_footprint: bool,
-    evaluated: std::cell::Cell<usize>,
+    evaluated: AtomicUsize,
 }
 
 /// The inner ring's colour changes along the edge, (boundary, +1 to white or −1 to black), from
@@ -2077,8 +2387,47 @@ impl PixelModel {
             samples,
             transitions: self.transitions.clone(),
             outer: self.outer,
-            evaluated: std::cell::Cell::new(0),
+            evaluated: AtomicUsize::new(0),
         })
+    }
+
+    /// `f(i, j)` for every pair of samples whose pixels lie `(dx, dy)` apart, dx in `dxs` (sample
+    /// j's at sample i's x + dx, y + dy). Row `dy` = 0 pairs a run only with itself (dx > 0:
+    /// the runs of a row are apart by more than a pixel). Runs hold consecutive x and are
+    /// sorted by (y, first x), so the pairs of two runs at one offset are one contiguous
+    /// stretch of each, and the runs `dy` rows on are found by one cursor over all of them.
+    fn for_each_pair(
+        &self,
+        dy: i32,
+        dxs: std::ops::RangeInclusive<i32>,
+        mut f: impl FnMut(usize, usize),
+    ) {
+        let mut cursor = 0;
+        for (r, &(y, start, end)) in self.rows.iter().enumerate() {
+            let others = if dy == 0 {
+                &self.rows[r..=r]
+            } else {
+                while self.rows.get(cursor).is_some_and(|o| o.0 < y + dy) {
+                    cursor += 1;
+                }
+                let n = self.rows[cursor..]
+                    .iter()
+                    .take_while(|o| o.0 == y + dy)
+                    .count();
+                &self.rows[cursor..cursor + n]
+            };
+            let (xa, len_a) = (self.samples[start].x, (end - start) as i32);
+            for &(_, s, e) in others {
+                let (xb, len_b) = (self.samples[s].x, (e - s) as i32);
+                for dx in dxs.clone() {
+                    let from = xa.max(xb - dx);
+                    let to = (xa + len_a).min(xb + len_b - dx);
+                    for x in from..to {
+                        f(start + (x - xa) as usize, s + (x + dx - xb) as usize);
+                    }
+                }
+            }
+        }
     }
 
     /// D(t) and dD/d(ln σ) at t along the edge, blurred along it by σ_t (`kernel`):
@@ -2160,34 +2509,24 @@ impl EdgeResiduals for PixelModel {
         self.samples.len()
     }
 
+    fn outer(&self) -> bool {
+        self.outer
+    }
+
     /// Pixels side by side along the edge's nearer image axis (in a row for an edge nearer
     /// horizontal, in a column otherwise): on a near-axis-aligned edge they sit at the same
     /// offset across it, where the ripple is the same.
     fn noise_along(&self, residuals: &[Residual], along: &Vector2<f64>) -> Option<f64> {
-        let value = |i: usize| residuals[i].value;
-        let (mut sum, mut pairs) = (0.0, 0usize);
-        let mut add = |i: usize, j: usize| {
-            sum += (value(i) - value(j)).powi(2);
-            pairs += 1;
-        };
-        if along.x.abs() >= along.y.abs() {
-            for &(_, start, end) in &self.rows {
-                (start + 1..end).for_each(|i| add(i, i - 1));
-            }
+        let (dy, dx) = if along.x.abs() >= along.y.abs() {
+            (0, 1)
         } else {
-            for &(y, start, end) in &self.rows {
-                let xa = self.samples[start].x;
-                let first = self.rows.partition_point(|r| r.0 < y + 1);
-                for &(_, s, e) in self.rows[first..].iter().take_while(|r| r.0 == y + 1) {
-                    let xb = self.samples[s].x;
-                    let from = xa.max(xb);
-                    let to = (xa + (end - start) as i32).min(xb + (e - s) as i32);
-                    for x in from..to {
-                        add(start + (x - xa) as usize, s + (x - xb) as usize);
-                    }
-                }
-            }
-        }
+            (1, 0)
+        };
+        let (mut sum, mut pairs) = (0.0, 0usize);
+        self.for_each_pair(dy, dx..=dx, |i, j| {
+            sum += (residuals[i].value - residuals[j].value).powi(2);
+            pairs += 1;
+        });
         (pairs >= MIN_NOISE_PAIRS).then(|| sum / (2.0 * pairs as f64))
     }
 
@@ -2196,12 +2535,12 @@ impl EdgeResiduals for PixelModel {
     }
 
     fn evaluated(&self) -> usize {
-        self.evaluated.get()
+        self.evaluated.load(Ordering::Relaxed)
     }
 
     fn evaluate(&self, p: &Params) -> Evaluation {
         self.evaluated
-            .set(self.evaluated.get() + self.samples.len());
+            .fetch_add(self.samples.len(), Ordering::Relaxed);
         let mut e = Evaluation::new(p, self.samples.len());
         self.for_each(p, |smp, v, j| e.add(smp.s, smp.tau, v - smp.value, &j));
         e.finish(self.outer)
@@ -2236,36 +2575,13 @@ impl EdgeResiduals for PixelModel {
             return 1.0;
         }
         let total = sum_of_squares(residuals);
-        let value = |i: usize| residuals[i].value;
-        // Half of the neighbourhood: the other half is the same pairs the other way. Runs
-        // hold consecutive x and are sorted by (y, first x), so the pairs of two runs at a
-        // given offset are one contiguous stretch of each.
+        // Half of the neighbourhood: the other half is the same pairs the other way.
         const L: i32 = INFLATION_LAGS;
         let mut sum = 0.0;
-        for &(y, start, end) in &self.rows {
-            let xa = self.samples[start].x;
-            let mut pairs = |other: (usize, usize), dx: i32| {
-                let xb = self.samples[other.0].x;
-                let len_b = (other.1 - other.0) as i32;
-                let from = xa.max(xb - dx);
-                let to = (xa + (end - start) as i32).min(xb + len_b - dx);
-                for x in from..to {
-                    let i = start + (x - xa) as usize;
-                    let j = other.0 + (x + dx - xb) as usize;
-                    sum += value(i) * value(j);
-                }
-            };
-            for dx in 1..=L {
-                pairs((start, end), dx);
-            }
-            for dy in 1..=L {
-                let first = self.rows.partition_point(|r| r.0 < y + dy);
-                for &(_, s, e) in self.rows[first..].iter().take_while(|r| r.0 == y + dy) {
-                    for dx in -L..=L {
-                        pairs((s, e), dx);
-                    }
-                }
-            }
+        let mut add = |i: usize, j: usize| sum += residuals[i].value * residuals[j].value;
+        self.for_each_pair(0, 1..=L, &mut add);
+        for dy in 1..=L {
+            self.for_each_pair(dy, -L..=L, &mut add);
         }
         (1.0 + 2.0 * sum / total).clamp(1.0, MAX_INFLATION)
     }
@@ -2466,7 +2782,7 @@ mod tests {
             outer: true,
             rows: Rows::new(),
             one_footprint: false,
-            evaluated: std::cell::Cell::new(0),
+            evaluated: AtomicUsize::new(0),
         };
         // The kernel evaluated directly and read from its table (`StepTable`).
         for (sigma, tabulate) in [(0.4f64, false), (1.7, false), (0.4, true), (1.7, true)] {

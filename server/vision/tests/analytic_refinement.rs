@@ -433,18 +433,21 @@ fn a_still_tag_is_built_on_its_last_refined_corners() {
         standing_cold.summary(),
         standing_warm.summary(),
     );
-    let (cold_ratio, once_ratio) = (
-        warm_cost as f64 / cold_cost as f64,
+    let (again_ratio, once_ratio) = (
+        cold_cost as f64 / once_cost as f64,
         warm_cost as f64 / once_cost as f64,
     );
     println!(
         "still tag, analytic σ 2 px, {frames} frames × 4 phases, standing RMS: built on the \
          detector's corners {:.4} px, built again on its own {:.4}, on the last frame's {:.4}; \
-         evaluations on the last frame's / built again {cold_ratio:.2}, / built once {once_ratio:.2}",
+         evaluations against building once: built again {again_ratio:.2}, on the last frame's \
+         {once_ratio:.2}",
         once.rms, cold.rms, warm.rms
     );
-    // Measured 0.0250 → 0.0119 px both ways, at 0.45 of the cost of building twice and 0.80
-    // of building once (the last frame's corners are a better start too).
+    // Measured 0.0250 → 0.0121 px both ways. Building again costs what building once does (1.01):
+    // the second stage only polishes the first stage's thinned minimum on the new geometry
+    // (0.45 of building twice when the whole fit was repeated); the last frame's corners are a
+    // better start too (0.80).
     assert!(
         cold.rms < 0.6 * once.rms,
         "{} against {}",
@@ -459,8 +462,8 @@ fn a_still_tag_is_built_on_its_last_refined_corners() {
     );
     // Counted, not timed.
     assert!(
-        cold_ratio < 0.6,
-        "{cold_ratio:.2} of the cost of building twice"
+        again_ratio < 1.15,
+        "{again_ratio:.2} of the cost of building once"
     );
     assert!(
         once_ratio < 0.95,
