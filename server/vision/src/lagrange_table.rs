@@ -18,16 +18,33 @@ pub(crate) struct LagrangeTable<const N: usize> {
 impl<const N: usize> LagrangeTable<N> {
     /// `f` tabulated over [from, to] in `intervals` (at least one) equal steps.
     pub(crate) fn new(from: f64, to: f64, intervals: usize, f: impl Fn(f64) -> [f64; N]) -> Self {
+        Self::new_in(Vec::new(), from, to, intervals, f)
+    }
+
+    /// [`LagrangeTable::new`] in the storage of `points` (its contents dropped): a table
+    /// tabulated again and again need not allocate each time.
+    pub(crate) fn new_in(
+        mut points: Vec<[f64; N]>,
+        from: f64,
+        to: f64,
+        intervals: usize,
+        f: impl Fn(f64) -> [f64; N],
+    ) -> Self {
         let intervals = intervals.max(1);
         let h = (to - from) / intervals as f64;
+        points.clear();
+        points.extend((0..intervals + 3).map(|j| f(from + (j as f64 - 1.0) * h)));
         LagrangeTable {
             from,
             inv_h: 1.0 / h,
             intervals,
-            points: (0..intervals + 3)
-                .map(|j| f(from + (j as f64 - 1.0) * h))
-                .collect(),
+            points,
         }
+    }
+
+    /// The table's storage, for [`LagrangeTable::new_in`]; the table is empty after.
+    pub(crate) fn take_points(&mut self) -> Vec<[f64; N]> {
+        std::mem::take(&mut self.points)
     }
 
     /// The interpolated values at x, which the caller keeps within [from, to] (outside, the end

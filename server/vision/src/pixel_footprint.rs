@@ -287,11 +287,12 @@ impl<'a> RecordedToIdeal<'a> {
         length: f64,
         (s_from, s_to): (f64, f64),
     ) -> Option<Self> {
-        let mut anchors = Vec::new();
         let n_t = (length / ANCHOR_SPACING_PX).ceil().max(1.0) as usize;
         let n_s = ((s_to - s_from) / ANCHOR_SPACING_PX).ceil().max(1.0) as usize;
         let (step_t, step_s) = (length / n_t as f64, (s_to - s_from) / n_s as f64);
+        let mut anchors = Vec::new();
         if !camera.distortion.is_zero() {
+            anchors.reserve_exact((n_t + 1) * (n_s + 1));
             for (i, j) in (0..=n_t).flat_map(|i| (0..=n_s).map(move |j| (i, j))) {
                 let ideal =
                     origin + along * (step_t * i as f64) + normal * (s_from + step_s * j as f64);

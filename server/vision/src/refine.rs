@@ -683,7 +683,7 @@ fn corners_from(
     offsets: &[Vector2<f64>; 4],
     camera: &CameraModel,
 ) -> Result<[Point2<f64>; 4], RefineError> {
-    let lines: Vec<Line> = fitted.iter().zip(offsets).map(|(f, e)| f.line(e)).collect();
+    let lines: [Line; 4] = std::array::from_fn(|k| fitted[k].line(&offsets[k]));
     let mut corners = [Point2::origin(); 4];
     for (k, corner) in corners.iter_mut().enumerate() {
         // Corner k is where edge k−1 (ending there) meets edge k (starting there).
@@ -2117,21 +2117,26 @@ const THINNING_BAND_PX: f64 = 2.0;
 /// on its full length. `None` when there are no more than that.
 fn thin(samples: &[PixelSample], t_from: f64) -> Option<Vec<PixelSample>> {
     let k = samples.len().div_ceil(MAX_EDGE_PIXELS);
+    let kept =
+        |p: &&PixelSample| (((p.t - t_from) / THINNING_BAND_PX).floor() as usize).is_multiple_of(k);
     (k > 1).then(|| {
-        samples
-            .iter()
-            .filter(|p| (((p.t - t_from) / THINNING_BAND_PX).floor() as usize).is_multiple_of(k))
-            .cloned()
-            .collect()
+        // Counted first: collected from a filter the share would be grown by doubling.
+        let mut share = Vec::with_capacity(samples.iter().filter(kept).count());
+        share.extend(samples.iter().filter(kept).cloned());
+        share
     })
 }
 
 /// The runs of `samples` (in row order, each row's in increasing x).
 fn runs(samples: &[PixelSample]) -> Rows {
-    let mut rows = Rows::new();
+    let continues = |i: usize| {
+        i > 0 && samples[i - 1].y == samples[i].y && samples[i - 1].x + 1 == samples[i].x
+    };
+    // Counted first, so the runs are not grown by doubling.
+    let mut rows = Rows::with_capacity((0..samples.len()).filter(|&i| !continues(i)).count());
     for (i, p) in samples.iter().enumerate() {
         match rows.last_mut() {
-            Some((y, _, end)) if *y == p.y && samples[i - 1].x + 1 == p.x => *end = i + 1,
+            Some((_, _, end)) if continues(i) => *end = i + 1,
             _ => rows.push((p.y, i, i + 1)),
         }
     }
@@ -2182,16 +2187,20 @@ fn pixel_samples(
     )
     .ok_or("the camera model cannot map the edge")?;
     let at = |t: f64, s: f64| map.to_recorded(&(g.a + t * frame.along + s * frame.normal));
-    let mut outline = Vec::new();
     let sides = [
         ((window.t_from, window.s_from), (window.t_to, window.s_from)),
         ((window.t_to, window.s_from), (window.t_to, window.s_to)),
         ((window.t_to, window.s_to), (window.t_from, window.s_to)),
         ((window.t_from, window.s_to), (window.t_from, window.s_from)),
     ];
-    for ((t0, s0), (t1, s1)) in sides {
-        let span = (t1 - t0).abs().max((s1 - s0).abs());
-        let n = (span / OUTLINE_STEP_PX).ceil().max(1.0) as usize;
+    let points = |((t0, s0), (t1, s1)): ((f64, f64), (f64, f64))| {
+        let span = f64::abs(t1 - t0).max(f64::abs(s1 - s0));
+        (span / OUTLINE_STEP_PX).ceil().max(1.0) as usize
+    };
+    let mut outline = Vec::with_capacity(sides.iter().map(|&side| points(side)).sum());
+    for side in sides {
+        let ((t0, s0), (t1, s1)) = side;
+        let n = points(side);
         for k in 0..n {
             let f = k as f64 / n as f64;
             outline.push(at(t0 + f * (t1 - t0), s0 + f * (s1 - s0)));
@@ -2314,7 +2323,7 @@ struct PixelModel {
 /// the cells' colours and their `boundaries` (one more than cells).
 fn transitions(white: &[bool], boundaries: &[f64]) -> Vec<(f64, f64)> {
     let sign = |w: bool| if w { 1.0 } else { -1.0 };
-    let mut out = Vec::new();
+    let mut out = Vec::with_capacity(white.len() + 1);
     let mut previous = false;
     for (j, &w) in white.iter().chain(std::iter::once(&false)).enumerate() {
         if w != previous {

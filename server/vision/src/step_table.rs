@@ -24,6 +24,15 @@ pub(crate) struct StepTable {
     table: LagrangeTable<3>,
 }
 
+/// Tables' storage a thread keeps: a fit makes one table a pass and holds at most two at once
+/// (its own pass's and a trial's), so its passes allocate none once its first two have.
+const SPARE_TABLES: usize = 2;
+
+thread_local! {
+    static SPARE_POINTS: std::cell::RefCell<Vec<Vec<[f64; 3]>>> =
+        const { std::cell::RefCell::new(Vec::new()) };
+}
+
 impl StepTable {
     /// The table of `kernel`, or None when it would need more than [`MAX_POINTS`] points (or
     /// the kernel is degenerate).
@@ -41,7 +50,8 @@ impl StepTable {
         if !(h > 0.0 && intervals >= 1.0 && intervals + 3.0 <= MAX_POINTS as f64) {
             return None;
         }
-        let table = LagrangeTable::new(-reach, reach, intervals as usize, |x| {
+        let points = SPARE_POINTS.with_borrow_mut(|spare| spare.pop().unwrap_or_default());
+        let table = LagrangeTable::new_in(points, -reach, reach, intervals as usize, |x| {
             let (f, dx, ds) = kernel.eval(x);
             [f, dx, ds]
         });
@@ -56,6 +66,17 @@ impl StepTable {
         }
         let [f, dx, ds] = self.table.at(x);
         (f, dx, ds)
+    }
+}
+
+impl Drop for StepTable {
+    fn drop(&mut self) {
+        let points = self.table.take_points();
+        SPARE_POINTS.with_borrow_mut(|spare| {
+            if spare.len() < SPARE_TABLES {
+                spare.push(points);
+            }
+        });
     }
 }
 
