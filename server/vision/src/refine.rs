@@ -95,11 +95,12 @@ pub struct RefineSettings {
     /// Build the edge windows and the cells' geometry on the refined corners rather than the
     /// detector's: the model places the black ring's inner step and the data ring's cells from
     /// the corners it starts from, and a fit built on corners 0.6 px off keeps about 8 % of that
-    /// error (0.05 px on a gamma camera at 10 m, `tests/analytic_refinement.rs`). A fit that
-    /// ends more than 0.05 px and 3σ from the corners it was built on is made again on its own
-    /// (`needs_reanchoring`); in a sequence a tag that has not moved is built on the last
-    /// frame's refined corners, which usually saves the second fit. `false` builds on the
-    /// detector's corners once, for comparison.
+    /// error (0.05 px on a gamma camera at 10 m, `tests/analytic_refinement.rs`). A fit whose
+    /// first stage ends more than 0.05 px and 3σ from the corners it was built on has its
+    /// windows and cells built again on its own and is finished there (`needs_reanchoring`,
+    /// [`refine_corners_from`]: the polish over every pixel runs once either way); in a sequence
+    /// a tag that has not moved is built on the last frame's refined corners, which usually
+    /// saves even that. `false` builds on the detector's corners once, for comparison.
     pub anchor_on_refined: bool,
 }
 
